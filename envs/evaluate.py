@@ -88,8 +88,17 @@ def collect_trials(policy: str, tasks: str = "all", trials: int = 5, views="0,1,
         inst = build_task(spec.task_id, seed, gripper)
         for v in vlist:
             obs = observe(inst, v) if render else blank_observation(inst, v)
+            view_key = jax.random.fold_in(jax.random.fold_in(root, ti), v)
+            if getattr(pol, "batched_trials", False):
+                # one call answers all trials of the view; trial k draws with fold_in(view_key, k) inside
+                affs = validate_affordance(pol(obs, inst, view_key, trials=trials), obs.K, obs.shape)
+                for k in range(trials):
+                    key = jax.random.fold_in(view_key, k)
+                    out.append(Trial(spec.task_id, v, k, [int(x) for x in np.asarray(key).ravel()], inst,
+                                     affs[k:k + 1], np.asarray(obs.cam_from_world)))
+                continue
             for k in range(trials):
-                key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, ti), v), k)
+                key = jax.random.fold_in(view_key, k)
                 aff = validate_affordance(pol(obs, inst, key), obs.K, obs.shape)[0:1]
                 out.append(Trial(spec.task_id, v, k, [int(x) for x in np.asarray(key).ravel()], inst, aff,
                                  np.asarray(obs.cam_from_world)))

@@ -38,6 +38,8 @@ def register_policy(name: str):
 
 
 def get_policy(name: str) -> PolicyFn:
+    if name.startswith("vidbot") and name not in POLICIES:
+        import envs.learned  # noqa: F401  (registers the learned policies; imports vidbot_jax)
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; valid policies: {', '.join(sorted(POLICIES))}")
     return POLICIES[name]

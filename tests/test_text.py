@@ -127,3 +127,18 @@ def test_asset_files_at_most_16mb() -> None:
     files = [f for f in d.rglob("*") if f.is_file()]
     assert len([f for f in files if f.suffix == ".safetensors"]) >= 3
     assert max(f.stat().st_size for f in files) <= 16 * 1024 * 1024
+
+
+def test_shipped_embedding_table_matches_the_encoder_and_needs_no_weights(enc) -> None:
+    from envs.tasks import TASK_IDS, get_task
+
+    table = text_mod.load_embedding_table(text_mod.embedding_table_path())
+    instructions = [get_task(t).instruction for t in TASK_IDS]
+    assert set(instructions) <= set(table)
+    np.testing.assert_allclose(np.stack([table[t] for t in instructions]), enc(instructions, use_cache=False),
+                               atol=1e-6)
+    lazy = TextEncoder(lazy=True, table=text_mod.embedding_table_path())
+    out = lazy(instructions[:3])
+    assert lazy.params is None and out.shape == (3, EMBED_DIM)  # table hits: the weights never loaded
+    lazy(["open the oven door"])
+    assert lazy.params is not None

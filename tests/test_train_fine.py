@@ -34,7 +34,7 @@ def make_batch(seed=0):
 
 @pytest.fixture(scope="module")
 def trained():
-    task = fine_step.FineTask(model=CFG, num_steps=STEPS, cond_dropout=0.0)
+    task = fine_step.FineTask(model=CFG, num_steps=STEPS, cond_dropout=0.0, goal_noise_m=0.0, goal_dropout=0.0)
     tx = make_optimizer(OptimConfig(learning_rate=2e-3, warmup_steps=50, total_steps=700, weight_decay=0.0))
     state = init_state(task, tx, jax.random.PRNGKey(0))
     step = make_train_step(task, tx, 0.99, sharding.data_mesh())

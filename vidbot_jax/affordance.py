@@ -42,6 +42,7 @@ class AffordanceConfig:
     guidance_resolution: int = 32  # from the verb preset (32 articulate, 128 pick): see config_for_instruction
     include_object_points: bool = False  # pick preset: the object's points travel with the gripper
     object_points: int = 2048
+    hand_points: int = 2048  # points sampled on the embodiment's hand model for J_collide
     normal_window: int = 7
     goal_ray_scales: tuple[float, ...] = (0.9, 0.95, 1.0, 1.05, 1.1)  # extra J_goal candidates on the goal ray
     collision_field_resolution: int = 32  # with sampler.cost_options.collision == "field"
@@ -151,7 +152,6 @@ def _ablated(weights: guidance.GuidanceWeights, ablation: str) -> guidance.Guida
     return weights
 
 
-@partial(jax.jit, static_argnames=("config",))
 def predict(
     params: AffordanceParams,
     obs: coarse.Observation,
@@ -169,13 +169,22 @@ def predict(
       key: PRNG key; observation i uses ``fold_in(key, i)``, so results do not depend on the batch size.
       weights: guidance weights (traced; the verb preset's by default, see :func:`config_for_instruction`).
       config: static settings (shapes, preset resolution, ablation).
+
+    The ablations V2-V4 only zero a guidance weight, so they run the full model's compiled program.
     """
+    weights = _ablated(weights, config.ablation)
+    if config.ablation in ("V2", "V3", "V4"):
+        config = dataclasses.replace(config, ablation="full")
+    return _predict(params, obs, hand_points, key, weights, config)
+
+
+@partial(jax.jit, static_argnames=("config",))
+def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig) -> Affordance:
     b = obs.rgb.shape[0]
     key_coarse, key_obs = jax.random.split(key)
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key_obs, i), 3))(jnp.arange(b))
     pred = coarse.predict_coarse(params.goal, params.contact, obs, key_coarse, goal_cfg=config.goal,
                                  contact_cfg=config.contact, readout=config.readout)
-    weights = _ablated(weights, config.ablation)
     scene, normal, net_vol = jax.vmap(
         lambda o, c, g, k: _observation_scene(o, c, g, hand_points, k, config))(obs, pred.contact, pred.goal,
                                                                                 keys[:, 0])

@@ -11,20 +11,97 @@ console = Console()
 
 @app.command()
 def demo(
-    out_dir: str = typer.Option("results/demo", help="Where the PNG and JSON go."),
-    steps: int = typer.Option(150, help="Gradient steps on the guidance cost."),
-    seed: int = typer.Option(0, help="Root PRNG seed."),
+    out_dir: str = typer.Option("results/demo", help="Where the overlay PNG, the JSON files and the video go."),
+    task: str = typer.Option("T06", help="Benchmark task id (see `vidbot tasks`)."),
+    seed: int = typer.Option(0, help="Scene seed (an evaluation seed, disjoint from the training demonstrations)."),
+    view: int = typer.Option(0, help="Evaluation viewpoint 0..2."),
+    gripper: str = typer.Option("franka", help="franka | stretch | spot."),
+    checkpoint: str = typer.Option(None, help="Release folder (default assets/checkpoints or $VIDBOT_CHECKPOINT)."),
+    num_samples: int = typer.Option(None, help="Trajectory samples N (default: 8 for the CPU demo; 0: the "
+                                               "release's N)."),
+    collision: str = typer.Option(None, help="J_collide mode exact | field (default: field for the CPU demo; "
+                                             "'release': the release's mode)."),
+    key_seed: int = typer.Option(0, help="PRNG seed of the sampler."),
+    video: bool = typer.Option(True, help="Write a rollout video of the best trajectory."),
 ) -> None:
-    """Built-in demo. Until trained checkpoints ship it demonstrates the guidance costs (no learned model)."""
-    from vidbot_jax.demo import DemoConfig, run_demo
+    """Predict with the shipped checkpoint on a held-out benchmark scene, execute the best trajectory in MuJoCo
+    (CPU) and write the overlay, JSON report and rollout video."""
+    from rich.markup import escape
 
-    console.print("[bold]vidbot demo[/bold]: guidance-cost demo on a built-in scene "
-                  "(the learned coarse/fine models are not part of this demo yet)")
-    with console.status("fusing TSDF and descending jax.grad of J ..."):
-        report = run_demo(out_dir, DemoConfig(steps=steps, seed=seed))
-    console.print(f"mean J before: {report['mean_total_before']:.3f}  after: {report['mean_total_after']:.3f}")
-    console.print(f"wrote {report['files']['overlay']} and {out_dir}/report.json "
-                  f"({report['wall_time_s']:.1f} s)")
+    from vidbot_jax.demo import DEMO_COLLISION, DEMO_NUM_SAMPLES, DemoConfig, DemoError, run_demo
+
+    n = DEMO_NUM_SAMPLES if num_samples is None else (None if num_samples == 0 else num_samples)
+    coll = DEMO_COLLISION if collision is None else (None if collision == "release" else collision)
+    cfg = DemoConfig(task=task, seed=seed, view=view, gripper=gripper, checkpoint=checkpoint, num_samples=n,
+                     collision=coll, key_seed=key_seed, video=video)
+    from envs.commands import enable_compilation_cache
+
+    enable_compilation_cache()
+    console.print("[bold]vidbot demo[/bold]: learned affordances on a held-out scene, executed in MuJoCo (CPU)")
+    try:
+        report = run_demo(out_dir, cfg, console=console)
+    except DemoError as e:
+        console.print(f"[red]error:[/red] {escape(str(e))}")
+        raise typer.Exit(2) from e
+    b = report["execution"]["best"]
+    verdict = "[green]SUCCESS[/green]" if b["success"] else "[red]FAILURE[/red]"
+    console.print(f"best trajectory (J = {b['total_cost']:.3f}): {verdict}  collision: {b['collision']}  "
+                  f"slip: {b['slip']}  final DoF: {b['dof_final']:.3f} (from {report['task']['dof_initial']:.3f}; "
+                  f"success if {escape(report['task']['success_predicate'])})")
+    top = report["execution"]["top_k"]
+    console.print(f"top {len(top)}: {sum(r['success'] for r in top)} succeed")
+    for k, v in report["files"].items():
+        if k != "inputs":
+            console.print(f"wrote {k}: {v}")
+    t = report["timing_s"]
+    console.print("wall times: " + ", ".join(f"{k} {v:.1f} s" for k, v in t.items()))
+
+
+@app.command()
+def infer(
+    rgb: str = typer.Option(..., help="RGB image (PNG/JPEG)."),
+    depth: str = typer.Option(..., help="Depth registered to the RGB image: 16-bit PNG in mm, or .npy in metres."),
+    intrinsics: str = typer.Option(..., help='K.json: {"K": [[fx,0,cx],[0,fy,cy],[0,0,1]]} or {"fx","fy","cx","cy"}.'),
+    instruction: str = typer.Option(..., help="Task, e.g. 'open the drawer'."),
+    bbox: tuple[float, float, float, float] = typer.Option(None, help="Object box x0 y0 x1 y1 (pixels)."),
+    mask: str = typer.Option(None, help="Object mask PNG (non-zero = object), the RGB image's size."),
+    gripper: str = typer.Option("franka", help="Hand model for the collision cost: franka | stretch | spot."),
+    out_dir: str = typer.Option("results/infer", help="Where affordance.json and overlay.png go."),
+    checkpoint: str = typer.Option(None, help="Release folder (default assets/checkpoints)."),
+    seed: int = typer.Option(0, help="PRNG seed."),
+    num_samples: int = typer.Option(None, help="Trajectory samples N (default: the release's)."),
+    collision: str = typer.Option(None, help="J_collide mode exact | field (default: the release's; field is "
+                                             "faster on a CPU)."),
+    top_k: int = typer.Option(5, help="Trajectories drawn on the overlay."),
+    depth_scale: float = typer.Option(0.001, help="Metres per unit of a depth PNG."),
+) -> None:
+    """3D affordances for one RGB-D frame of a real camera: affordance.json (camera frame, metres) + overlay.png."""
+    from rich.markup import escape
+
+    from vidbot_jax.infer import InputError, infer_main
+
+    if bbox is not None and all(v is None for v in bbox):
+        bbox = None
+    from envs.commands import enable_compilation_cache
+
+    enable_compilation_cache()
+    status = console.status("vidbot infer ...")
+    try:
+        with status:
+            report = infer_main(rgb, depth, intrinsics, instruction, bbox=bbox, mask=mask, gripper=gripper,
+                                out_dir=out_dir, checkpoint=checkpoint, seed=seed, num_samples=num_samples,
+                                collision=collision, top_k=top_k, depth_scale=depth_scale,
+                                progress=lambda m: status.update(m + " ..."))
+    except InputError as e:
+        console.print(f"[red]error:[/red] {escape(str(e))}")
+        raise typer.Exit(2) from e
+    best = report["trajectories"][0]
+    console.print(escape(f"contact {report['contact']} m, approach {report['approach']}, goal {report['goal']} m "
+                         "(camera frame)"))
+    console.print(f"best of {report['num_samples']}: J = {best['total_cost']:.3f} "
+                  + escape(str({k: round(v, 3) for k, v in best["costs"].items()})))
+    console.print(f"wrote {report['files']['json']} and {report['files']['overlay']} "
+                  f"({report['timing_s']['total']:.1f} s)")
 
 
 @app.command()
@@ -75,10 +152,11 @@ def eval_(
 
 @app.command()
 def train(
-    model: str = typer.Argument(..., help="goal | contact (the coarse predictors)."),
+    model: str = typer.Argument(..., help="goal | contact (the coarse predictors) | fine (trajectory diffusion)."),
     out_dir: str = typer.Option(..., help="Run folder: checkpoints/, log.jsonl, losses.png, params_ema/."),
-    data: str = typer.Option(None, help="Training samples (.npz, format in vidbot_jax/train/batches.py)."),
-    synthetic: int = typer.Option(0, help="Train on N synthetic ray-cast scenes instead of --data."),
+    data: str = typer.Option(None, help="A dataset folder from `vidbot build-dataset` (or, for goal/contact, an "
+                                        ".npz in the vidbot_jax/train/batches.py layout)."),
+    synthetic: int = typer.Option(0, help="goal/contact: train on N synthetic ray-cast scenes instead of --data."),
     steps: int = typer.Option(20_000),
     batch_size: int = typer.Option(64),
     seed: int = typer.Option(0),
@@ -86,25 +164,33 @@ def train(
     warmup_steps: int = typer.Option(1000),
     log_every: int = typer.Option(50),
     checkpoint_every: int = typer.Option(1000),
+    time_budget_s: float = typer.Option(None, help="Stop (with a checkpoint) after this many seconds; re-run to "
+                                                   "resume."),
     small: bool = typer.Option(False, help="Tiny model (CPU smoke runs; use with a small --image-hw)."),
     image_hw: str = typer.Option("256x448", help="Synthetic image size HxW (with --synthetic)."),
 ) -> None:
     """Train a model with a jitted, data-parallel step; re-running the same command resumes exactly."""
-    if model not in ("goal", "contact"):
-        console.print(f"[red]error:[/red] model must be 'goal' or 'contact' (the fine model's trainer comes "
-                      f"with the dataset); got {model!r}")
+    if model not in ("goal", "contact", "fine"):
+        console.print(f"[red]error:[/red] model must be 'goal', 'contact' or 'fine'; got {model!r}")
         raise typer.Exit(2)
-    from vidbot_jax.train.coarse_cli import train_coarse_main
-
+    common = dict(out_dir=out_dir, data=data, steps=steps, batch_size=batch_size, seed=seed,
+                  learning_rate=learning_rate, warmup_steps=warmup_steps, log_every=log_every,
+                  checkpoint_every=checkpoint_every, small=small, time_budget_s=time_budget_s)
     try:
-        hw = tuple(int(x) for x in image_hw.lower().split("x"))
-        if len(hw) != 2:
-            raise ValueError(f"image_hw must be HxW, e.g. 256x448; got {image_hw!r}")
-        summary = train_coarse_main(model, out_dir=out_dir, data=data, synthetic=synthetic, steps=steps,
-                                    batch_size=batch_size, seed=seed, learning_rate=learning_rate,
-                                    warmup_steps=warmup_steps, log_every=log_every,
-                                    checkpoint_every=checkpoint_every, small=small, image_hw=hw)
-    except ValueError as e:
+        if model == "fine":
+            from vidbot_jax.train.fine_cli import train_fine_main
+
+            if data is None:
+                raise ValueError("the fine model trains on a dataset folder: give --data")
+            summary = train_fine_main(**common)
+        else:
+            from vidbot_jax.train.coarse_cli import train_coarse_main
+
+            hw = tuple(int(x) for x in image_hw.lower().split("x"))
+            if len(hw) != 2:
+                raise ValueError(f"image_hw must be HxW, e.g. 256x448; got {image_hw!r}")
+            summary = train_coarse_main(model, synthetic=synthetic, image_hw=hw, **common)
+    except (ValueError, FileNotFoundError) as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e
     console.print(summary)
@@ -137,12 +223,21 @@ def build_dataset(
     num_clips: int = typer.Option(..., help="Number of demonstration clips."),
     workers: int = typer.Option(0, help="Worker processes (0: all cores)."),
     seed: int = typer.Option(0),
-    source: str = typer.Option("synthetic", help="Demonstration source."),
+    source: str = typer.Option("synthetic", help="Demonstration source: synthetic | analytic | demos | "
+                                                 "module:function."),
     frames: int = typer.Option(40),
     height: int = typer.Option(256),
     width: int = typer.Option(448),
     pycolmap_fraction: float = typer.Option(0.05, help="Share of clips through real pycolmap (>= 0.05)."),
     depth_scale_sigma: float = typer.Option(0.10, help="Log-normal per-frame scale error of the depth stand-in."),
+    optimizer: str = typer.Option("auto", help="auto | batched (the GPU optimises batches of clips) | worker."),
+    batch_size: int = typer.Option(64, help="Clips per optimizer call (batched)."),
+    shard_size: int = typer.Option(32, help="Clips per shard."),
+    colmap_features: int = typer.Option(1024, help="SIFT features per image (pycolmap clips)."),
+    colmap_first_octave: int = typer.Option(-1, help="SIFT first octave (-1 accurate, 0 about 2-4x faster)."),
+    refine_iterations: int = typer.Option(100, help="eq. 2 Adam iterations."),
+    time_budget_s: float = typer.Option(None, help="Stop cleanly after this many seconds (committed shards stay; "
+                                                   "re-run to resume)."),
 ) -> None:
     """Build a training dataset from human-hand demonstrations (parallel, progress bar, resumable)."""
     from vidbot_jax.data.build import build_dataset_main
@@ -150,11 +245,14 @@ def build_dataset(
     try:
         report = build_dataset_main(out_dir, num_clips, workers=workers, seed=seed, source=source, frames=frames,
                                     height=height, width=width, pycolmap_fraction=pycolmap_fraction,
-                                    depth_scale_sigma=depth_scale_sigma)
+                                    depth_scale_sigma=depth_scale_sigma, optimizer=optimizer,
+                                    batch_size=batch_size, shard_size=shard_size, colmap_features=colmap_features,
+                                    colmap_first_octave=colmap_first_octave, refine_iterations=refine_iterations,
+                                    time_budget_s=time_budget_s)
     except ValueError as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e
-    console.print({k: v for k, v in report.items() if k != "clips"})
+    console.print({k: v for k, v in report.items() if k not in ("clips", "skipped_clips")})
 
 
 if __name__ == "__main__":

@@ -42,6 +42,7 @@ ASSETS_ENV = "VIDBOT_ASSETS"
 TEXT_ENCODER_SUBDIR = "text_encoder"
 INDEX_FILE = "model.safetensors.index.json"
 TOKENIZER_FILE = "tokenizer.json"
+EMBEDDING_TABLE_FILE = "text_embeddings.npz"
 
 EMBED_DIM = 384
 MAX_LENGTH = 128
@@ -347,27 +348,44 @@ class TextEncoder:
     Embeddings are cached in memory by exact text, so repeated instructions cost a dict look-up.
     """
 
-    def __init__(self, weights_dir: Path | str | None = None, max_length: int = MAX_LENGTH) -> None:
-        from tokenizers import Tokenizer
-
+    def __init__(self, weights_dir: Path | str | None = None, max_length: int = MAX_LENGTH,
+                 lazy: bool = False, table: Path | str | None = None) -> None:
+        """``lazy``: load the tokenizer and weights on the first text that is not cached; ``table``: an
+        embedding table (:func:`save_embedding_table`) preloaded into the cache."""
         self.weights_dir = Path(weights_dir) if weights_dir is not None else text_encoder_dir()
         if not 2 <= max_length <= MINILM_L6.max_position_embeddings:
             raise ValueError(f"max_length must be in [2, 512], got {max_length}")
         self.max_length = max_length
         self.buckets = tuple(b for b in LENGTH_BUCKETS if b < max_length) + (max_length,)
+        self.tokenizer = None
+        self.params = None
+        self._cache: dict[str, np.ndarray] = {}
+        self._lock = threading.Lock()
+        if table is not None:
+            for t, e in load_embedding_table(table).items():
+                e.setflags(write=False)
+                self._cache[t] = e
+        if not lazy:
+            self._load()
+
+    def _load(self) -> None:
+        if self.params is not None:
+            return
+        from tokenizers import Tokenizer
+
         tok_path = self.weights_dir / TOKENIZER_FILE
         if not tok_path.is_file():
             raise _missing(tok_path, "tokenizer")
-        self.tokenizer = Tokenizer.from_file(str(tok_path))
-        self.tokenizer.no_padding()
-        self.tokenizer.enable_truncation(max_length=max_length)
+        tokenizer = Tokenizer.from_file(str(tok_path))
+        tokenizer.no_padding()
+        tokenizer.enable_truncation(max_length=self.max_length)
         self.params = jax.device_put(load_params(self.weights_dir))
-        self._cache: dict[str, np.ndarray] = {}
-        self._lock = threading.Lock()
+        self.tokenizer = tokenizer
 
     def tokenize(self, texts: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
         """Token ids and attention mask, both (B, L) int32, L the smallest bucket >= longest text."""
         texts = validate_texts(texts)
+        self._load()
         encs = self.tokenizer.encode_batch(texts)
         length = _bucket(max((len(e.ids) for e in encs), default=1), self.buckets)
         ids = np.zeros((len(texts), length), np.int32)
@@ -378,6 +396,7 @@ class TextEncoder:
         return ids, mask
 
     def _embed(self, texts: list[str]) -> np.ndarray:
+        self._load()
         out = []
         for start in range(0, len(texts), MAX_BATCH):
             chunk = texts[start : start + MAX_BATCH]
@@ -421,13 +440,36 @@ _ENCODER_LOCK = threading.Lock()
 
 
 def get_text_encoder() -> TextEncoder:
-    """The process-wide ``TextEncoder``, loaded on first call (from ``text_encoder_dir()``)."""
+    """The process-wide ``TextEncoder`` with the shipped embedding table (``<assets>/text_embeddings.npz``:
+    the benchmark's instructions) preloaded; the weights load lazily on the first other text."""
     global _ENCODER
     if _ENCODER is None:
         with _ENCODER_LOCK:
             if _ENCODER is None:
-                _ENCODER = TextEncoder()
+                table = embedding_table_path()
+                _ENCODER = TextEncoder(lazy=True, table=table if table.is_file() else None)
     return _ENCODER
+
+
+def embedding_table_path() -> Path:
+    return assets_dir() / EMBEDDING_TABLE_FILE
+
+
+def save_embedding_table(path: Path | str, texts: Sequence[str], encoder: TextEncoder | None = None) -> None:
+    """Writes the embeddings of ``texts`` (computed with the weights, not the cache) to an ``.npz``."""
+    texts = list(dict.fromkeys(validate_texts(texts)))
+    enc = encoder if encoder is not None else TextEncoder()
+    emb = enc(texts, use_cache=False)
+    np.savez(path, texts=np.asarray(texts), embeddings=emb.astype(np.float32))
+
+
+def load_embedding_table(path: Path | str) -> dict[str, np.ndarray]:
+    """{text: (384,) float32} of a table written by :func:`save_embedding_table`."""
+    with np.load(path, allow_pickle=False) as z:
+        texts, emb = [str(t) for t in z["texts"]], np.asarray(z["embeddings"], np.float32)
+    if emb.shape != (len(texts), EMBED_DIM):
+        raise ValueError(f"{path}: embeddings of shape {emb.shape} for {len(texts)} texts")
+    return dict(zip(texts, emb, strict=True))
 
 
 def encode_texts(texts: Sequence[str]) -> np.ndarray:

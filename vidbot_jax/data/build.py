@@ -329,7 +329,7 @@ def _write_chunk(out_dir: str, j: int, cfg: BuildConfig, results: dict[int, dict
 
 
 def _build_batched(out_dir: str, cfg: BuildConfig, todo: list[int], pool_size: int, batch_size: int, bar,
-                   root: str) -> None:
+                   root: str, deadline: float | None = None) -> None:
     """Workers prepare clips; this process runs the optimizer on batches of ``batch_size`` clips (its default
     JAX device: the accelerator when there is one) and writes each shard as soon as its chunk is complete."""
     import jax
@@ -380,11 +380,14 @@ def _build_batched(out_dir: str, cfg: BuildConfig, todo: list[int], pool_size: i
         with mp.get_context("spawn").Pool(pool_size, initializer=_worker_init, initargs=(root,)) as pool:
             for r in pool.imap_unordered(_prepare_job, jobs):
                 handle(r)
+                if deadline is not None and time.perf_counter() > deadline:
+                    break  # leaving the block terminates the workers; unfinished chunks are not written
     flush(True)
 
 
 def build_dataset(out_dir: str, cfg: BuildConfig, workers: int = 0, progress: bool = True,
-                  max_chunks: int | None = None, optimizer: str = "worker", batch_size: int = 64) -> dict[str, Any]:
+                  max_chunks: int | None = None, optimizer: str = "worker", batch_size: int = 64,
+                  time_budget_s: float | None = None) -> dict[str, Any]:
     """Builds (or resumes) a dataset; returns the report (also written to ``report.json``).
 
     Args:
@@ -398,6 +401,8 @@ def build_dataset(out_dir: str, cfg: BuildConfig, workers: int = 0, progress: bo
         ``batch_size`` clips on its default device, i.e. the GPU when there is one: use this on the GPU machine;
         needs ``num_frames`` in the source options so that every clip pads to one shape).
       batch_size: clips per optimizer call in "batched" mode.
+      time_budget_s: stop taking results after this many seconds: the committed shards stay, the workers are
+        terminated, unfinished chunks are redone by the next run (the report says ``complete: false``).
     """
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     os.makedirs(os.path.join(out_dir, "shards"), exist_ok=True)
@@ -425,6 +430,7 @@ def build_dataset(out_dir: str, cfg: BuildConfig, workers: int = 0, progress: bo
     if max_chunks is not None:
         todo = todo[:max_chunks]
     t0 = time.perf_counter()
+    deadline = None if time_budget_s is None else t0 + float(time_budget_s)
     results = []
     bar = None
     if progress:
@@ -441,7 +447,7 @@ def build_dataset(out_dir: str, cfg: BuildConfig, workers: int = 0, progress: bo
     try:
         if optimizer == "batched":
             if todo:
-                _build_batched(out_dir, cfg, todo, n_workers, batch_size, bar, root)
+                _build_batched(out_dir, cfg, todo, n_workers, batch_size, bar, root, deadline)
         elif n_workers == 1 or len(jobs) <= 1:
             _worker_init(root, keep_device=True)
             it = map(process_chunk, jobs)
@@ -459,6 +465,8 @@ def build_dataset(out_dir: str, cfg: BuildConfig, workers: int = 0, progress: bo
                     results.append(r)
                     if bar:
                         bar.update(r["clips"])
+                    if deadline is not None and time.perf_counter() > deadline:
+                        break
     finally:
         if bar:
             bar.close()
@@ -499,7 +507,7 @@ def build_dataset_main(out_dir: str, num_clips: int, workers: int = 0, shard_siz
                        pycolmap_fraction: float = 0.05, depth_scale_sigma: float = 0.10, inpaint: str = "cv2",
                        source_options: dict | None = None, progress: bool = True, optimizer: str = "auto",
                        batch_size: int = 64, refine_iterations: int = 100, colmap_features: int = 1024,
-                       colmap_first_octave: int = -1) -> dict[str, Any]:
+                       colmap_first_octave: int = -1, time_budget_s: float | None = None) -> dict[str, Any]:
     """Entry point of ``vidbot build-dataset`` (see the module docstring). Returns the report dict.
 
     ``frames`` / ``height`` / ``width`` go into the source options (clip length and image size).
@@ -517,4 +525,4 @@ def build_dataset_main(out_dir: str, num_clips: int, workers: int = 0, shard_siz
                       refine_iterations=int(refine_iterations), colmap_features=int(colmap_features),
                       colmap_first_octave=int(colmap_first_octave))
     return build_dataset(out_dir, cfg, workers=workers, progress=progress, optimizer=optimizer,
-                         batch_size=batch_size)
+                         batch_size=batch_size, time_budget_s=time_budget_s)

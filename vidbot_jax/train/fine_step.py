@@ -43,6 +43,10 @@ class FineTask:
     model: fine.FineConfig = fine.FineConfig()
     num_steps: int = 100
     cond_dropout: float = 0.1
+    # At inference the goal condition is a predicted goal (a few cm off) or, for ablation V1, absent (the
+    # contact stands in): train for both.
+    goal_noise_m: float = 0.02
+    goal_dropout: float = 0.1
     kind: str = "fine"
 
     @property
@@ -66,14 +70,19 @@ class FineTask:
         """
         schedule = diffusion.cosine_schedule(self.num_steps)
         b = batch.traj.shape[0]
-        nz = jax.vmap(diffusion.TrajectoryNormalizer.from_contact_goal)(batch.contact, batch.goal)
+        goal = batch.goal
+        if rng is not None:
+            key_k, key_noise, key_drop, key_goal, key_gdrop = jax.random.split(rng, 5)
+            goal = goal + self.goal_noise_m * jax.random.normal(key_goal, goal.shape)
+            no_goal = jax.random.bernoulli(key_gdrop, self.goal_dropout, (b,))
+            goal = jnp.where(no_goal[:, None], batch.contact, goal)
+        nz = jax.vmap(diffusion.TrajectoryNormalizer.from_contact_goal)(batch.contact, goal)
         x0 = jax.vmap(lambda n, t: n.normalize(t))(nz, batch.traj)
         if rng is None:
             k = (jnp.arange(b) * self.num_steps // max(b, 1)).astype(jnp.int32)
             noise = jax.random.normal(jax.random.key(0), x0.shape)
             drop = jnp.zeros((b,), bool)
         else:
-            key_k, key_noise, key_drop = jax.random.split(rng, 3)
             k = jax.random.randint(key_k, (b,), 0, self.num_steps)
             noise = jax.random.normal(key_noise, x0.shape)
             drop = jax.random.bernoulli(key_drop, self.cond_dropout, (b,))
@@ -81,7 +90,7 @@ class FineTask:
         x_k = x_k.at[:, 0, :].set(x0[:, 0, :])  # the start is pinned at sampling time (inpainting)
         pred = fine.FineModel(self.model).apply(
             params, x_k, k, batch.tsdf_values, batch.tsdf_origin, batch.tsdf_voxel_size, batch.object_crop,
-            batch.text_emb, batch.goal, batch.contact, nz.centre, nz.radius, drop,
+            batch.text_emb, goal, batch.contact, nz.centre, nz.radius, drop,
         )
         err = jnp.sum((pred - x0) ** 2, axis=-1)  # (B, H)
         loss = jnp.mean(err)

@@ -1,0 +1,109 @@
+"""The learned VidBot policy for the benchmark: an envs ``Observation`` -> ``vidbot_jax.affordance.predict``.
+
+Registered policies: ``vidbot`` (the full model) and ``vidbot-V1`` .. ``vidbot-V5`` (the ablations of Table 2).
+They load the shipped checkpoint (``assets/checkpoints``, or ``$VIDBOT_CHECKPOINT``) once per process.
+
+A policy call answers ``trials`` queries of one observation at once: the observation is batched ``trials`` times
+and ``predict`` gives row k its own key (``fold_in(key, k)``), so trial k of a view is an independent draw, and
+the batch costs one call. Each trial executes its best-ranked trajectory (V5: a random one of the N, which
+``predict`` puts first). ``top_k`` > 1 instead returns the k best of one draw (the extended protocol's "5
+trajectories per view").
+
+The object mask given to the model is the task part's segmentation (the door / drawer with its handle, or the
+free object), like the hand-object masks of the training clips; the instruction is the task's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import threading
+
+import jax
+import numpy as np
+
+from envs.executor import Affordance
+from envs.grippers import gripper_points
+from envs.policies import register_policy
+from envs.scene import SEG_PART
+
+CHECKPOINT_ENV = "VIDBOT_CHECKPOINT"
+_LOCK = threading.Lock()
+_RELEASES: dict = {}
+_HANDS: dict = {}
+
+
+def load_model(path: str | None = None):
+    """-> (AffordanceConfig, AffordanceParams, manifest) of a release folder (cached per path)."""
+    from vidbot_jax import pretrained
+
+    path = path or os.environ.get(CHECKPOINT_ENV) or str(pretrained.default_release_dir())
+    with _LOCK:
+        if path not in _RELEASES:
+            cfg, params, manifest = pretrained.load_release(path)
+            _RELEASES[path] = (cfg, jax.device_put(params), manifest)
+        return _RELEASES[path]
+
+
+def hand_points(gripper: str, n: int) -> np.ndarray:
+    key = (gripper, n)
+    if key not in _HANDS:
+        _HANDS[key] = gripper_points(gripper, n)
+    return _HANDS[key]
+
+
+def model_observation(observation, goal_cfg, text_encoder=None):
+    """envs Observation -> a batch-of-1 ``vidbot_jax.coarse.Observation`` at the goal predictor's input size."""
+    from vidbot_jax import coarse
+
+    rgb, depth, K = observation.rgb, observation.depth, observation.K
+    mask = np.asarray(observation.seg) == SEG_PART
+    if not mask.any():
+        raise ValueError(f"{observation.task_id} view {observation.view}: the task part is not visible")
+    if depth.shape != (goal_cfg.height, goal_cfg.width):
+        rgb, depth, K, mask = coarse.resize_observation(rgb, depth, K, goal_cfg.height, goal_cfg.width, mask)
+    return coarse.make_observation(rgb, depth, K, observation.instruction, mask=mask, goal_cfg=goal_cfg,
+                                   text_encoder=text_encoder)
+
+
+def predict_observation(observation, key, *, trials: int = 1, ablation: str = "full", gripper: str = "franka",
+                        checkpoint: str | None = None, base_config=None):
+    """-> ``vidbot_jax.affordance.Affordance`` with leading axis ``trials`` for one envs observation."""
+    from vidbot_jax import affordance
+
+    cfg, params, _ = load_model(checkpoint)
+    if base_config is not None:
+        cfg = dataclasses.replace(base_config, goal=cfg.goal, contact=cfg.contact, fine=cfg.fine)
+    cfg = dataclasses.replace(cfg, ablation=ablation)
+    cfg, weights = affordance.config_for_instruction(observation.instruction, cfg)
+    obs = model_observation(observation, cfg.goal)
+    batch = jax.tree.map(lambda a: np.repeat(np.asarray(a), trials, axis=0), obs)
+    hands = hand_points(gripper, cfg.hand_points)
+    return affordance.predict(params, batch, hands, key, weights, cfg)
+
+
+def to_env_affordance(aff, top_k: int = 1) -> Affordance:
+    """Ranked model output (leading axis B) -> the executor's Affordance: each row's best (or its ``top_k``
+    best, flattened row-major), approach = the inward normal (-normal)."""
+    traj = np.asarray(aff.trajectories[:, :top_k])  # (B, k, H, 3)
+    b, k = traj.shape[:2]
+    approach = -np.asarray(aff.normal)
+    return Affordance(contact=np.repeat(np.asarray(aff.contact), k, axis=0).astype(np.float32),
+                      approach=np.repeat(approach, k, axis=0).astype(np.float32),
+                      trajectory=traj.reshape(b * k, *traj.shape[2:]).astype(np.float32))
+
+
+def make_policy(ablation: str = "full"):
+    def policy(observation, task, key, trials: int = 1, top_k: int = 1) -> Affordance:
+        gripper = getattr(task, "gripper", "franka") if task is not None else "franka"
+        gripper = getattr(gripper, "name", gripper)
+        aff = predict_observation(observation, key, trials=trials, ablation=ablation, gripper=gripper)
+        return to_env_affordance(aff, top_k)
+
+    policy.batched_trials = True  # one call answers several trials (see the module docstring)
+    return policy
+
+
+register_policy("vidbot")(make_policy("full"))
+for _v in ("V1", "V2", "V3", "V4", "V5"):
+    register_policy(f"vidbot-{_v}")(make_policy(_v))

@@ -1,0 +1,58 @@
+"""Shipped-checkpoint format: float16 safetensors round trip, file splitting, config/shape checks, clear errors."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from vidbot_jax import affordance, coarse, fine, pretrained
+
+FINE = fine.FineConfig(horizon=8, tsdf_resolution=8, feature_dim=4, tsdf_unet_features=(4, 8), unet_base=8,
+                       unet_mults=(1, 2), object_crop=16, vit_dim=16, vit_depth=1, vit_heads=2, cond_dim=16,
+                       time_dim=8, pe_frequencies=2, cond_heads=2)
+CFG = affordance.AffordanceConfig(goal=coarse.tiny_goal_config(32, 56), contact=coarse.tiny_contact_config(16),
+                                  fine=FINE)
+
+
+@pytest.fixture(scope="module")
+def params():
+    return pretrained.init_params(CFG, jax.random.key(0))
+
+
+def test_round_trip_is_float16_exact_and_restores_configs(tmp_path, params):
+    manifest = pretrained.save_release(tmp_path, params, CFG, info={"note": "test"})
+    assert manifest["dtype"] == "float16" and set(manifest["files"]) == {"goal", "contact", "fine"}
+    cfg, loaded, man = pretrained.load_release(tmp_path)
+    assert cfg.goal == CFG.goal and cfg.contact == CFG.contact and cfg.fine == CFG.fine
+    assert man["info"]["note"] == "test" and pretrained.has_release(tmp_path)
+    for name in pretrained.MODELS:
+        a = pretrained.flatten_params(getattr(params, name))
+        b = pretrained.flatten_params(getattr(loaded, name))
+        assert a.keys() == b.keys()
+        for k in a:
+            assert b[k].dtype == np.float32
+            np.testing.assert_array_equal(b[k], np.asarray(a[k]).astype(np.float16).astype(np.float32))
+
+
+def test_large_models_are_split_below_the_file_limit(tmp_path, params, monkeypatch):
+    monkeypatch.setattr(pretrained, "MAX_FILE_BYTES", 40_000)
+    manifest = pretrained.save_release(tmp_path, params, CFG)
+    assert len(manifest["files"]["fine"]) > 1
+    assert max(f.stat().st_size for f in tmp_path.glob("*.safetensors")) < 40_000 + 10_000  # + header
+    _, loaded, _ = pretrained.load_release(tmp_path)
+    assert (pretrained.flatten_params(loaded.fine).keys() == pretrained.flatten_params(params.fine).keys())
+
+
+def test_missing_release_and_mismatched_config_are_clear_errors(tmp_path, params):
+    with pytest.raises(FileNotFoundError, match="release.json"):
+        pretrained.load_release(tmp_path / "nothing")
+    pretrained.save_release(tmp_path, params, CFG)
+    man = json.loads((tmp_path / "release.json").read_text())
+    man["configs"]["fine"]["unet_base"] = 16
+    (tmp_path / "release.json").write_text(json.dumps(man))
+    with pytest.raises(ValueError, match="'fine' does not match its config"):
+        pretrained.load_release(tmp_path)
+    (tmp_path / man["files"]["goal"][0]).unlink()
+    with pytest.raises(FileNotFoundError, match="missing"):
+        pretrained.load_release(tmp_path)

@@ -1,0 +1,175 @@
+"""The shipped checkpoints: trained goal, contact and fine models as float16 safetensors.
+
+Layout of a release folder (default ``<assets>/checkpoints``, ``<assets>`` as in :func:`vidbot_jax.text.assets_dir`)::
+
+    release.json                      model configs, file list, training provenance (data, steps, device, seeds)
+    goal-00001-of-00001.safetensors   parameters of pi_c^goal, flattened as "a/b/c" keys
+    contact-00001-of-00001.safetensors
+    fine-00001-of-00002.safetensors   one model may span several files, each <= ``MAX_FILE_BYTES``
+    ...
+
+Parameters are stored in float16 (half the bytes; the models compute in float32, and the round trip changes a
+prediction far less than the sampling noise) and cast back to float32 on load. No pickle anywhere.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from vidbot_jax import coarse, fine
+from vidbot_jax.affordance import AffordanceConfig, AffordanceParams
+
+RELEASE_SUBDIR = "checkpoints"
+RELEASE_FILE = "release.json"
+MODELS = ("goal", "contact", "fine")
+MAX_FILE_BYTES = 15 * 2**20  # below the 16 MB per-file limit of the repo and the device transfers
+FORMAT_VERSION = 1
+
+
+def default_release_dir() -> Path:
+    from vidbot_jax.text import assets_dir
+
+    return assets_dir() / RELEASE_SUBDIR
+
+
+def has_release(directory: str | Path | None = None) -> bool:
+    d = Path(directory) if directory is not None else default_release_dir()
+    return (d / RELEASE_FILE).is_file()
+
+
+def flatten_params(params: dict, prefix: str = "") -> dict[str, np.ndarray]:
+    """Nested dict -> {"a/b/c": array}."""
+    out: dict[str, np.ndarray] = {}
+    for k, v in params.items():
+        name = f"{prefix}/{k}" if prefix else str(k)
+        if isinstance(v, Mapping):
+            out.update(flatten_params(v, name))
+        else:
+            out[name] = v if isinstance(v, jax.ShapeDtypeStruct) else np.asarray(v)
+    return out
+
+
+def unflatten_params(flat: dict[str, np.ndarray]) -> dict:
+    out: dict = {}
+    for name, v in flat.items():
+        node = out
+        *path, leaf = name.split("/")
+        for p in path:
+            node = node.setdefault(p, {})
+        node[leaf] = v
+    return out
+
+
+def _config_dict(cfg) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def _config_from_dict(cls, d: dict):
+    names = {f.name for f in dataclasses.fields(cls)}
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names})
+
+
+def model_configs(config: AffordanceConfig) -> dict[str, Any]:
+    return {"goal": config.goal, "contact": config.contact, "fine": config.fine}
+
+
+def init_params(config: AffordanceConfig, key: jax.Array) -> AffordanceParams:
+    """Randomly initialised parameters of the three models (tests, CPU smoke runs)."""
+    kg, kc, kf = jax.random.split(key, 3)
+    from vidbot_jax.train.fine_step import FineTask
+
+    return AffordanceParams(goal=coarse.init_goal(config.goal, kg), contact=coarse.init_contact(config.contact, kc),
+                            fine=FineTask(model=config.fine).init_params(kf))
+
+
+def save_release(directory: str | Path, params: AffordanceParams, config: AffordanceConfig,
+                 info: dict[str, Any] | None = None, dtype: str = "float16") -> dict[str, Any]:
+    """Writes the three models' parameters (``dtype``) and ``release.json``; returns the manifest."""
+    from safetensors.numpy import save_file
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    for old in d.glob("*.safetensors"):
+        old.unlink()
+    files: dict[str, list[str]] = {}
+    for name in MODELS:
+        flat = {k: np.ascontiguousarray(np.asarray(jax.device_get(v), np.float32).astype(dtype))
+                for k, v in flatten_params(getattr(params, name)).items()}
+        chunks: list[dict[str, np.ndarray]] = [{}]
+        size = 0
+        for k in sorted(flat):
+            nbytes = flat[k].nbytes
+            if nbytes > MAX_FILE_BYTES:
+                raise ValueError(f"{name}/{k}: one tensor of {nbytes} bytes exceeds {MAX_FILE_BYTES}")
+            if size + nbytes > MAX_FILE_BYTES:
+                chunks.append({})
+                size = 0
+            chunks[-1][k] = flat[k]
+            size += nbytes
+        files[name] = []
+        for i, chunk in enumerate(chunks):
+            fname = f"{name}-{i + 1:05d}-of-{len(chunks):05d}.safetensors"
+            save_file(chunk, str(d / fname))
+            files[name].append(fname)
+    manifest = {
+        "format_version": FORMAT_VERSION, "dtype": dtype, "files": files,
+        "configs": {k: _config_dict(v) for k, v in model_configs(config).items()},
+        "param_counts": {k: coarse.param_count(getattr(params, k)) for k in MODELS},
+        "info": info or {},
+    }
+    (d / RELEASE_FILE).write_text(json.dumps(manifest, indent=1))
+    return manifest
+
+
+def load_release(directory: str | Path | None = None,
+                 base: AffordanceConfig = AffordanceConfig()) -> tuple[AffordanceConfig, AffordanceParams, dict]:
+    """-> (config with the release's model configs on top of ``base``, float32 parameters, manifest)."""
+    from safetensors.numpy import load_file
+
+    d = Path(directory) if directory is not None else default_release_dir()
+    path = d / RELEASE_FILE
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no trained checkpoint at {d} ({RELEASE_FILE} missing). Train one (experiments/README.md) or pass "
+            "the folder of a release written by vidbot_jax.pretrained.save_release.")
+    manifest = json.loads(path.read_text())
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: format version {manifest.get('format_version')} != {FORMAT_VERSION}")
+    cfgs = manifest["configs"]
+    config = dataclasses.replace(
+        base, goal=_config_from_dict(coarse.GoalConfig, cfgs["goal"]),
+        contact=_config_from_dict(coarse.ContactConfig, cfgs["contact"]),
+        fine=_config_from_dict(fine.FineConfig, cfgs["fine"]))
+    trees = {}
+    for name in MODELS:
+        flat: dict[str, np.ndarray] = {}
+        for fname in manifest["files"][name]:
+            fpath = d / fname
+            if not fpath.is_file():
+                raise FileNotFoundError(f"{fpath} listed in {path} is missing")
+            flat.update(load_file(str(fpath)))
+        trees[name] = unflatten_params({k: v.astype(np.float32) for k, v in flat.items()})
+    params = AffordanceParams(**trees)
+    _check_shapes(params, config)
+    return config, params, manifest
+
+
+def _check_shapes(params: AffordanceParams, config: AffordanceConfig) -> None:
+    """The loaded trees must match the configs' parameter shapes exactly (catches a stale or mixed release)."""
+    expected = jax.eval_shape(lambda k: init_params(config, k), jax.random.key(0))
+    for name in MODELS:
+        exp = {k: v.shape for k, v in flatten_params(getattr(expected, name)).items()}
+        got = {k: v.shape for k, v in flatten_params(getattr(params, name)).items()}
+        if exp != got:
+            missing = sorted(set(exp) - set(got))[:3]
+            extra = sorted(set(got) - set(exp))[:3]
+            bad = sorted(k for k in set(exp) & set(got) if exp[k] != got[k])[:3]
+            raise ValueError(f"checkpoint {name!r} does not match its config: missing {missing}, unexpected "
+                             f"{extra}, wrong shapes {bad}")

@@ -1,0 +1,152 @@
+"""The fine-model training run behind ``vidbot train fine`` (eq. 10 on a dataset built by ``vidbot build-dataset``).
+
+    from vidbot_jax.train.fine_cli import train_fine_main
+    train_fine_main(data="data/demos", out_dir="runs/fine", steps=20000)
+
+Each dataset sample becomes a :class:`~vidbot_jax.train.fine_step.FineBatch` row: the trajectory label, the
+network TSDF (``unknown_free=True``) fused from the sample's frame-0 metric depth, the object crop, the
+instruction embedding, and the conditions contact = trajectory start, goal = trajectory end (the labels'
+hand centre in the first and last frame; :class:`~vidbot_jax.train.fine_step.FineTask` perturbs and drops the
+goal as inference will). The same loop, checkpoints and outputs as the coarse runs (:mod:`vidbot_jax.train.loop`).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vidbot_jax import coarse, fine, tsdf
+from vidbot_jax.train.coarse_step import TrainConfig
+from vidbot_jax.train.fine_step import FineBatch, FineTask
+from vidbot_jax.train.loop import fit, jsonable
+from vidbot_jax.train.optim import OptimConfig
+
+
+class FineSamples:
+    """Host arrays of N fine-model samples (the fields of :class:`FineBatch`, leading axis N)."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+        n = {k: v.shape[0] for k, v in arrays.items()}
+        if len(set(n.values())) != 1:
+            raise ValueError(f"fine samples disagree on their count: {n}")
+        self.arrays = arrays
+
+    def __len__(self) -> int:
+        return int(self.arrays["traj"].shape[0])
+
+    def batch(self, indices: np.ndarray) -> FineBatch:
+        return FineBatch(**{k: v[indices] for k, v in self.arrays.items()})
+
+
+@partial(jax.jit, static_argnames=("resolution", "crop"))
+def _features(depth, K, rgb, bbox, *, resolution: int, crop: int):
+    """Per-sample network TSDF and object crop, vmapped: depth (B, h, w), K (B, 3, 3), rgb (B, h, w, 3) uint8."""
+    from vidbot_jax.affordance import object_crop
+
+    def one(d, k, im, box):
+        vol = tsdf.tsdf_from_depth(d, k, resolution, unknown_free=True)
+        obs = coarse.Observation(rgb=im, depth=d, K=k, mask=jnp.zeros(d.shape, bool), bbox=box,
+                                 text=jnp.zeros((1,)))
+        return vol.values, vol.origin, vol.voxel_size, object_crop(obs, crop)
+
+    return jax.vmap(one)(depth, K, rgb, bbox)
+
+
+def _stack(items: list[dict], key: str, dtype) -> np.ndarray:
+    return np.stack([np.asarray(it[key], dtype) for it in items])
+
+
+def fine_samples_from_dataset(data: str | Path, config: fine.FineConfig, text_encoder=None,
+                              chunk: int = 64, min_quality_cm: float | None = None) -> FineSamples:
+    """Converts a built dataset into :class:`FineSamples` (features computed in jitted chunks)."""
+    from vidbot_jax.data.loader import AffordanceDataset
+
+    ds = AffordanceDataset(str(data), min_quality_cm=min_quality_cm)
+    if len(ds) == 0:
+        raise ValueError(f"{data}: no samples to train on")
+    if text_encoder is None:
+        from vidbot_jax.text import get_text_encoder
+
+        text_encoder = get_text_encoder()
+    out: dict[str, list] = {k: [] for k in ("traj", "tsdf_values", "tsdf_origin", "tsdf_voxel_size",
+                                            "object_crop", "text_emb", "goal", "contact")}
+    for start in range(0, len(ds), chunk):
+        items = [ds[i] for i in range(start, min(start + chunk, len(ds)))]
+        padded = items + items[:1] * (chunk - len(items))  # fixed chunk shape: one compilation
+        vals, origin, voxel, crops = _features(_stack(padded, "depth", np.float32), _stack(padded, "K", np.float32),
+                                               _stack(padded, "rgb", np.uint8),
+                                               _stack(padded, "object_box", np.float32),
+                                               resolution=config.tsdf_resolution, crop=config.object_crop)
+        n = len(items)
+        traj = np.stack([it["trajectory"] for it in items]).astype(np.float32)
+        out["traj"].append(traj)
+        out["tsdf_values"].append(np.asarray(vals[:n], np.float32))
+        out["tsdf_origin"].append(np.asarray(origin[:n], np.float32))
+        out["tsdf_voxel_size"].append(np.asarray(voxel[:n], np.float32))
+        out["object_crop"].append(np.asarray(crops[:n], np.float32))
+        out["text_emb"].append(np.asarray(text_encoder([it["instruction"] for it in items]), np.float32))
+        out["goal"].append(traj[:, -1])
+        out["contact"].append(traj[:, 0])
+    return FineSamples({k: np.concatenate(v) for k, v in out.items()})
+
+
+def small_fine_config() -> fine.FineConfig:
+    """A small fine model for CPU smoke runs."""
+    return fine.FineConfig(tsdf_unet_features=(8, 16, 16), feature_dim=16, unet_base=8, unet_mults=(1, 2),
+                           object_crop=32, vit_dim=32, vit_depth=1, vit_heads=2, cond_dim=64, time_dim=16,
+                           cond_heads=2)
+
+
+def train_fine_main(
+    *,
+    out_dir: str | Path,
+    data: str,
+    steps: int = 20_000,
+    batch_size: int = 64,
+    seed: int = 0,
+    learning_rate: float = OptimConfig.learning_rate,
+    warmup_steps: int = OptimConfig.warmup_steps,
+    log_every: int = 50,
+    checkpoint_every: int = 1000,
+    resume: bool = True,
+    small: bool = False,
+    num_steps: int = 100,
+    text_encoder=None,
+    stop_after: int | None = None,
+    time_budget_s: float | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Trains the fine model on the dataset folder ``data``; returns a summary (as the coarse runs)."""
+    model_cfg = small_fine_config() if small else fine.FineConfig()
+    task = FineTask(model=model_cfg, num_steps=num_steps)
+    ds = fine_samples_from_dataset(data, model_cfg, text_encoder)
+    cfg = TrainConfig(batch_size=batch_size, steps=steps, seed=seed, log_every=log_every,
+                      checkpoint_every=checkpoint_every,
+                      optim=OptimConfig(learning_rate=learning_rate, warmup_steps=warmup_steps, total_steps=steps))
+    config = {"task": jsonable(task), "train": jsonable(cfg), "data": {"data": str(data), "format": "dataset"},
+              "num_samples": len(ds), "devices": [str(d) for d in jax.devices()]}
+    result = fit(task, ds, cfg, Path(out_dir), config, resume=resume, stop_after=stop_after,
+                 time_budget_s=time_budget_s, progress=progress)
+    state = result.pop("state")
+    return {"kind": "fine", "param_count": coarse.param_count(state.params), **result}
+
+
+def load_trained_fine(run_dir: str | Path) -> tuple[fine.FineConfig, dict]:
+    """-> (model config, EMA parameters) of a finished :func:`train_fine_main` run folder."""
+    import json
+
+    from vidbot_jax.train import checkpoint
+
+    run = Path(run_dir)
+    config = json.loads((run / "config.json").read_text())
+    if config["task"]["kind"] != "fine":
+        raise ValueError(f"{run} trained a {config['task']['kind']} model, not the fine model")
+    d = config["task"]["model"]
+    names = {f for f in fine.FineConfig.__dataclass_fields__}
+    cfg = fine.FineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names})
+    return cfg, checkpoint.load_params(run / "params_ema")
