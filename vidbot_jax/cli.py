@@ -1,4 +1,4 @@
-"""The `vidbot` command line: demo | tasks | render | eval | train | extract | build-dataset."""
+"""The `vidbot` command line: demo | infer | tasks | render | eval | train | extract | build-dataset."""
 
 from __future__ import annotations
 

@@ -1,133 +1,238 @@
-"""`vidbot demo`: the built-in guidance-cost demo.
+"""`vidbot demo`: the learned model end to end on a held-out benchmark scene, on the CPU.
 
-Until trained checkpoints ship (issue 7), the demo exercises the differentiable core end to end on a built-in
-scene: it ray-casts a depth image of a cabinet with a drawer and a neighbouring obstacle, fuses the guidance
-TSDF, estimates the contact normal from depth, samples a gripper point cloud, and descends ``jax.grad`` of the
-guidance cost J (eq. 8) on a batch of straight-line trajectories from the contact toward goal candidates, which
-first cut through the obstacle. It writes an overlay PNG (before/after, coloured by cost) and a JSON report.
-It does NOT run the learned coarse/fine models.
+Steps (each timed and reported): build a task instance with an evaluation scene seed (default T06 "pull the
+drawer", seed 0, view 0; evaluation seeds are disjoint from the training demonstrations' seeds), render its RGB-D
+observation, predict ranked affordances with the shipped checkpoint (``assets/checkpoints``; the object mask is
+the task part's segmentation and the instruction the task's, as for the ``vidbot`` policy of ``envs.learned``),
+write the overlay (top 5 by cost, darker = lower) and the affordance JSON (``vidbot_jax.infer`` format), execute
+the best-ranked trajectory (and the other top-k ones) in MuJoCo on the CPU (``envs.executor.execute_cpu``) and
+report success / collision / slip and the final DoF, and write a rollout video of the best one.
+
+To fit a few CPU minutes from a fresh install (no compile cache) the demo's defaults reduce the work through
+documented settings only, and say so in their output: N = ``num_samples`` trajectory samples (the release's
+default is 40) and J_collide through the precomputed collision field (``guidance.CostOptions(collision="field")``,
+an interpolation of the exact per-point cost). ``num_samples=None, collision=None`` runs the release's settings.
+
+The rendered inputs are also written (``inputs/rgb.png``, ``depth.png`` in mm, ``K.json``, ``mask.png``), so
+``vidbot infer`` can be run on exactly what the demo saw.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import time
-from functools import partial
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-import optax
 
-from vidbot_jax import geometry, guidance, raycast, tsdf, viz
+DEMO_NUM_SAMPLES = 8
+DEMO_COLLISION = "field"
+
+
+class DemoError(ValueError):
+    """A bad option or a missing checkpoint (the CLI prints it and exits with code 2)."""
 
 
 @dataclasses.dataclass(frozen=True)
 class DemoConfig:
-    height: int = 256
-    width: int = 448
-    fovy_deg: float = 60.0
-    tsdf_resolution: int = 128
-    num_trajectories: int = 8
-    horizon: int = 80
-    gripper_points: int = 512
-    steps: int = 150
-    learning_rate: float = 0.005
-    seed: int = 0
+    task: str = "T06"
+    seed: int = 0  # scene seed: an evaluation seed (training demonstrations use seeds >= 1e6)
+    view: int = 0  # evaluation viewpoint 0..2
+    gripper: str = "franka"
+    checkpoint: str | None = None  # release folder; default assets/checkpoints ($VIDBOT_CHECKPOINT)
+    num_samples: int | None = DEMO_NUM_SAMPLES  # None: the release's N
+    collision: str | None = DEMO_COLLISION  # None: the release's J_collide mode
+    top_k: int = 5
+    key_seed: int = 0  # PRNG seed of the sampler
+    video: bool = True
+    video_format: str = "mp4"  # mp4 (falls back to gif without an encoder) or gif
 
 
-# A parallel-jaw hand from boxes, grasp frame: +z approach, fingers open along x (metres).
-DEMO_GRIPPER = (
-    guidance.Primitive("box", (0.09, 0.02, 0.03), (0.0, 0.0, -0.11)),  # palm
-    guidance.Primitive("box", (0.01, 0.01, 0.025), (0.045, 0.0, -0.055)),  # finger
-    guidance.Primitive("box", (0.01, 0.01, 0.025), (-0.045, 0.0, -0.055)),  # finger
-)
+class _Stages:
+    """Runs named stages with a rich status line and records their wall times."""
+
+    def __init__(self, console=None):
+        self.console = console
+        self.times: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, key: str, message: str):
+        t = time.time()
+        status = self.console.status(message + " ...") if self.console is not None else contextlib.nullcontext()
+        with status:
+            yield
+        self.times[key] = time.time() - t
+        if self.console is not None:
+            self.console.print(f"  [green]done[/green] {message} [dim]({self.times[key]:.1f} s)[/dim]")
 
 
-def demo_scene():
-    """The built-in scene: wall, cabinet body, drawer front, and an obstacle to the left of the drawer."""
-    return [
-        raycast.Plane((0.0, 0.0, 1.0), 1.8),  # wall behind
-        raycast.Box((0.1, 0.25, 1.45), (0.35, 0.3, 0.3)),  # cabinet body
-        raycast.Box((0.1, 0.1, 1.13), (0.2, 0.08, 0.02)),  # drawer front
-        raycast.Box((-0.28, -0.05, 0.85), (0.06, 0.35, 0.06)),  # obstacle (a post)
-    ]
+def _checkpoint_dir(checkpoint) -> Path:
+    import os
+
+    from vidbot_jax import pretrained
+
+    # $VIDBOT_CHECKPOINT as in envs.learned.CHECKPOINT_ENV (not imported here: it pulls in MJX)
+    d = Path(checkpoint or os.environ.get("VIDBOT_CHECKPOINT") or pretrained.default_release_dir())
+    if not pretrained.has_release(d):
+        raise DemoError(f"no trained checkpoint at {d} ({pretrained.RELEASE_FILE} missing): the demo runs the "
+                        "shipped release. Put a release into assets/checkpoints (experiments/README.md) or pass "
+                        "--checkpoint DIR (or set $VIDBOT_CHECKPOINT).")
+    return d
 
 
-@partial(jax.jit, static_argnames=("steps", "learning_rate"))
-def descend(traj0, scene, weights, steps: int, learning_rate: float):
-    """Gradient descent (Adam) of J on (N, H, 3) trajectories with the start waypoint pinned."""
-    opt = optax.adam(learning_rate)
+def check_config(config: DemoConfig) -> None:
+    """Validates the options before anything expensive (DemoError naming the option)."""
+    from envs.grippers import GRIPPERS
+    from envs.tasks import get_task
 
-    def loss(t):
-        total, _ = guidance.total_cost(t, scene, weights)
-        return jnp.sum(total)  # per-sample costs are independent, so the sum gives per-sample gradients
+    try:
+        get_task(config.task)
+    except ValueError as e:
+        raise DemoError(f"--task: {e}") from None
+    if not 0 <= config.view <= 2:
+        raise DemoError(f"--view must be an evaluation viewpoint 0..2; got {config.view}")
+    if config.gripper not in GRIPPERS:
+        raise DemoError(f"--gripper: unknown gripper {config.gripper!r}; valid grippers: {', '.join(GRIPPERS)}")
+    if config.num_samples is not None and config.num_samples < 1:
+        raise DemoError(f"--num-samples must be >= 1; got {config.num_samples}")
+    if config.collision not in (None, "exact", "field"):
+        raise DemoError(f"--collision must be 'exact' or 'field'; got {config.collision!r}")
+    if config.top_k < 1:
+        raise DemoError(f"--top-k must be >= 1; got {config.top_k}")
+    if config.video_format not in ("mp4", "gif"):
+        raise DemoError(f"--video-format must be mp4 or gif; got {config.video_format!r}")
 
-    def step(carry, _):
-        t, s = carry
-        g = jax.grad(loss)(t)
-        g = g.at[:, 0].set(0.0)
-        upd, s = opt.update(g, s, t)
-        return (optax.apply_updates(t, upd), s), loss(t)
 
-    (traj, _), hist = jax.lax.scan(step, (traj0, opt.init(traj0)), None, length=steps)
-    return traj, hist
+def write_inputs(obs, mask: np.ndarray, folder: Path) -> dict:
+    """The rendered observation as `vidbot infer` inputs: rgb.png, depth.png (uint16 mm), K.json, mask.png."""
+    import cv2
+
+    from vidbot_jax import viz
+
+    folder.mkdir(parents=True, exist_ok=True)
+    viz.save_png(folder / "rgb.png", obs.rgb)
+    mm = np.clip(np.round(np.asarray(obs.depth, np.float64) * 1000.0), 0, 65535).astype(np.uint16)
+    cv2.imwrite(str(folder / "depth.png"), mm)
+    cv2.imwrite(str(folder / "mask.png"), mask.astype(np.uint8) * 255)
+    h, w = obs.depth.shape
+    (folder / "K.json").write_text(json.dumps({"K": np.asarray(obs.K, np.float64).tolist(), "width": w,
+                                               "height": h}, indent=1))
+    return {k: str(folder / f) for k, f in (("rgb", "rgb.png"), ("depth", "depth.png"), ("intrinsics", "K.json"),
+                                            ("mask", "mask.png"))}
 
 
-def run_demo(out_dir: str | Path = "results/demo", config: DemoConfig = DemoConfig()) -> dict:
-    """Runs the guidance-cost demo; returns the report (also written to ``out_dir/report.json``)."""
+def run_demo(out_dir: str | Path = "results/demo", config: DemoConfig = DemoConfig(), console=None) -> dict:
+    """Runs the demo; returns the report (also written to ``out_dir/report.json``). ``console``: a rich Console
+    for progress (None: silent). Raises :class:`DemoError` for bad options or a missing checkpoint."""
     t_start = time.time()
+    check_config(config)
+    ckpt = _checkpoint_dir(config.checkpoint)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    key = jax.random.key(config.seed)
-    key_traj, key_goal = jax.random.split(key)
-    K = geometry.intrinsics_from_fovy(config.fovy_deg, config.height, config.width)
-    depth, labels = raycast.render_depth(demo_scene(), np.asarray(K), config.height, config.width)
-    rgb = raycast.shade(depth, labels, np.asarray(K))
-    volume = tsdf.tsdf_from_depth(depth, K, config.tsdf_resolution, unknown_free=False)
+    stage = _Stages(console)
 
-    contact = jnp.array([0.1, 0.1, 1.11], jnp.float32)  # on the drawer front
-    contact_samples = contact + 0.02 * jax.random.normal(key_goal, (32, 3)) * jnp.array([1.0, 0.5, 0.0])
-    normal = guidance.estimate_contact_normal(depth, K, contact_samples)
-    goal_centre = jnp.array([-0.5, 0.0, 0.8], jnp.float32)  # behind the post: straight lines cut it
-    goals = goal_centre + 0.03 * jax.random.normal(key_goal, (64, 3))
-    cam_from_grasp = guidance.grasp_frame(contact, -normal)
-    hand = guidance.place_points(
-        jnp.asarray(guidance.sample_surface_points(DEMO_GRIPPER, config.gripper_points, config.seed)), cam_from_grasp
-    )
-    scene = guidance.make_scene(goals, contact_samples, normal, hand, volume)
-    weights = guidance.ARTICULATE.weights
+    reductions = []
+    with stage("import", "loading JAX, MuJoCo and the checkpoint"):
+        import jax
 
-    s = jnp.linspace(0.0, 1.0, config.horizon)[None, :, None]
-    ends = goals[: config.num_trajectories] + 0.05 * jax.random.normal(key_traj, (config.num_trajectories, 3))
-    traj0 = contact + s * (ends[:, None, :] - contact)
-    traj, hist = descend(traj0, scene, weights, config.steps, config.learning_rate)
-    before, terms_before = guidance.total_cost(traj0, scene, weights)
-    after, terms_after = guidance.total_cost(traj, scene, weights)
+        from envs.cameras import observe
+        from envs.evaluate import Trial, write_video
+        from envs.executor import ExecConfig, execute_cpu, validate_affordance
+        from envs.instance import build_task
+        from envs.learned import load_model, predict_observation, to_env_affordance
+        from envs.scene import SEG_PART
+        from vidbot_jax import infer, viz
 
-    img_before = viz.draw_trajectories(rgb, np.asarray(traj0), np.asarray(K), np.asarray(before), contact=contact)
-    img_after = viz.draw_trajectories(rgb, np.asarray(traj), np.asarray(K), np.asarray(after), contact=contact)
-    viz.save_png(out / "overlay.png", np.concatenate([img_before, img_after], axis=1))
-    viz.plot_topdown(volume, traj0, traj, out / "topdown.png")
-    viz.plot_3d(volume, np.asarray(traj), np.asarray(after), out / "view3d.png", contact=np.asarray(contact))
+        rel_cfg, _, manifest = load_model(str(ckpt))
+        cfg = infer.reduced_config(rel_cfg, num_samples=config.num_samples, collision=config.collision)
+    if cfg.sampler.num_samples != rel_cfg.sampler.num_samples:
+        reductions.append(f"N = {cfg.sampler.num_samples} trajectory samples (the release's default is "
+                          f"{rel_cfg.sampler.num_samples})")
+    if cfg.sampler.cost_options.collision != rel_cfg.sampler.cost_options.collision:
+        reductions.append(f"J_collide mode '{cfg.sampler.cost_options.collision}' (precomputed collision field, "
+                          f"an interpolation of the exact cost; the release's default is "
+                          f"'{rel_cfg.sampler.cost_options.collision}')")
+    if console is not None:
+        sizes = ", ".join(f"{k} {v / 1e6:.2f} M" for k, v in manifest.get("param_counts", {}).items())
+        console.print(f"checkpoint [bold]{ckpt}[/bold] ({sizes} parameters)")
+        if reductions:
+            console.print("[yellow]reduced for a CPU demo:[/yellow] " + "; ".join(reductions))
 
-    def summary(total, terms):
-        return {"total": [float(x) for x in total], **{k: [float(x) for x in v] for k, v in terms.items()}}
+    with stage("scene", f"building {config.task} (scene seed {config.seed}) and rendering view {config.view}"):
+        inst = build_task(config.task, config.seed, config.gripper)
+        obs = observe(inst, config.view)
+        mask = np.asarray(obs.seg) == SEG_PART
+        if not mask.any():
+            raise DemoError(f"{config.task} view {config.view}: the task part is not visible; try another --view")
+        files = {"inputs": write_inputs(obs, mask, out / "inputs")}
+    instruction = obs.instruction
+    if console is not None:
+        console.print(f"task [bold]{config.task}[/bold]: \"{instruction}\" ({inst.spec.name}, success if "
+                      f"{inst.spec.success_text})")
 
+    key = jax.random.key(config.key_seed)
+    base = dataclasses.replace(rel_cfg, sampler=cfg.sampler)
+    with stage("predict", f"predicting with the learned model (N={cfg.sampler.num_samples}, {cfg.num_steps} "
+                          "denoising steps; includes XLA compilation)"):
+        aff = jax.block_until_ready(predict_observation(obs, key, trials=1, gripper=config.gripper,
+                                                        checkpoint=str(ckpt), base_config=base))
+    cfg_used, weights = infer.inference_config(base, instruction)
+    ref_cfg, _ = infer.inference_config(rel_cfg, instruction)
+
+    with stage("overlay", "writing the overlay and the affordance JSON"):
+        ys, xs = np.nonzero(mask)
+        bbox = np.array([xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5])
+        viz.save_png(out / "overlay.png", infer.overlay_image(obs.rgb, obs.K, aff, config.top_k, bbox))
+        aff_report = infer.affordance_report(
+            aff, instruction, cfg=cfg_used, weights=weights, checkpoint_dir=ckpt, manifest=manifest,
+            top_k=config.top_k, reference_cfg=ref_cfg,
+            extra={"inputs": {**files["inputs"], "image_wh": [obs.depth.shape[1], obs.depth.shape[0]],
+                              "K": np.round(np.asarray(obs.K, np.float64), 4).tolist(), "gripper": config.gripper,
+                              "seed": config.key_seed, "object": "mask = the task part's segmentation"}})
+        (out / "affordance.json").write_text(infer.dumps(aff_report))
+        files.update(overlay=str(out / "overlay.png"), affordance=str(out / "affordance.json"))
+
+    exec_cfg = ExecConfig()
+    k = min(config.top_k, int(aff.trajectories.shape[1]))
+    with stage("execute", f"executing the top {k} trajectories in MuJoCo (CPU)"):
+        env_aff = validate_affordance(to_env_affordance(aff, top_k=k), obs.K, obs.shape)
+        res = execute_cpu(inst, env_aff, obs.cam_from_world, exec_cfg)
+    rollouts = [{"rank": i + 1, "success": bool(res.success[i]), "collision": bool(res.collision[i]),
+                 "slip": bool(res.slip[i]), "attached": bool(res.attached[i]), "dof_final": float(res.dof_final[i]),
+                 "dof_min": float(res.dof_min[i]), "dof_max": float(res.dof_max[i]),
+                 "max_force_n": float(res.max_force[i]), "total_cost": float(aff.total_cost[0, i])}
+                for i in range(k)]
+
+    if config.video:
+        with stage("video", "rendering the rollout video of the best trajectory"):
+            trial = Trial(config.task, config.view, 0, [int(x) for x in np.asarray(jax.random.key_data(key)).ravel()],
+                          inst, env_aff[0:1], np.asarray(obs.cam_from_world))
+            files["video"] = write_video(inst, trial, str(out / f"rollout_{config.task}.{config.video_format}"),
+                                         exec_cfg)
+
+    best = rollouts[0]
     report = {
-        "what": "guidance-cost demo (no learned model): jax.grad of J on straight-line trajectories",
-        "config": dataclasses.asdict(config),
-        "normal": [float(x) for x in normal],
-        "before": summary(before, terms_before),
-        "after": summary(after, terms_after),
-        "mean_total_before": float(jnp.mean(before)),
-        "mean_total_after": float(jnp.mean(after)),
-        "loss_history": [float(x) for x in hist[:: max(1, config.steps // 30)]],
-        "files": {"overlay": str(out / "overlay.png"), "topdown": str(out / "topdown.png"),
-                  "view3d": str(out / "view3d.png")},
-        "wall_time_s": time.time() - t_start,
+        "what": "vidbot demo: the learned coarse + fine models (shipped checkpoint) on a held-out benchmark scene, "
+                "best trajectory executed in MuJoCo (CPU)",
+        "task": {"id": config.task, "name": inst.spec.name, "instruction": instruction, "scene_seed": config.seed,
+                 "view": config.view, "gripper": config.gripper, "success_predicate": inst.spec.success_text,
+                 "dof_initial": float(inst.dof_of(np.asarray(inst.qpos_init)))},
+        "checkpoint": {"path": str(ckpt.resolve()), "param_counts": manifest.get("param_counts", {}),
+                       "info": manifest.get("info", {})},
+        "config": {**dataclasses.asdict(config), "checkpoint": str(ckpt)},
+        "reduced_for_cpu": reductions,
+        "prediction": {"contact": aff_report["contact"], "approach": aff_report["approach"],
+                       "goal": aff_report["goal"], "frame": aff_report["frame"],
+                       "top_costs": [t["total_cost"] for t in aff_report["trajectories"][:k]]},
+        "execution": {"best": best, "top_k": rollouts, "exec_config": dataclasses.asdict(exec_cfg)},
+        "files": files,
+        "timing_s": {**stage.times, "total": time.time() - t_start},
+        "infer_command": (f"vidbot infer --rgb {files['inputs']['rgb']} --depth {files['inputs']['depth']} "
+                          f"--intrinsics {files['inputs']['intrinsics']} --mask {files['inputs']['mask']} "
+                          f"--instruction \"{instruction}\" --checkpoint {ckpt} --gripper {config.gripper}"),
     }
-    (out / "report.json").write_text(json.dumps(report, indent=2))
+    (out / "report.json").write_text(infer.dumps(report))
+    files["report"] = str(out / "report.json")
     return report

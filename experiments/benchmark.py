@@ -1,0 +1,157 @@
+"""The benchmark (Table 1) of one policy under the paper protocol and/or the extended protocol.
+
+paper    = ``envs.evaluate.collect_trials``: tasks x 3 evaluation views x 5 trials on one scene per task (seed
+           ``--seed``), exactly what ``vidbot eval`` runs;
+extended = ``envs.protocol.collect_extended_trials``: per task ``--instances`` object instances (scene seeds
+           ``seed * 1000 + i``) x ``--views-per-task`` seeded random views x the ``--trajectories``
+           best-ranked trajectories of one policy call per view (500 trials per task by default).
+
+All trials of all protocols execute together (one MJX program per template; ``--chunk`` caps the rollouts per
+call). Writes ``<out-dir>/<timestamp>/{config.json, metrics.json, table.md, success.png}`` and prints a JSON
+summary. Every seed, key and camera is recorded per trial in metrics.json; ``digest`` (sha256 of the trial
+records) is equal across runs of the same command on the same machine.
+
+    python experiments/benchmark.py --policy vidbot --protocol both               # GPU, MJX
+    python experiments/benchmark.py --policy oracle --protocol extended --backend cpu --tasks T04,T11 \\
+        --instances 2 --views-per-task 3 --trajectories 2 --no-render               # CPU smoke run
+
+Learned policies read the release from ``--checkpoint`` (else ``$VIDBOT_CHECKPOINT``, else assets/checkpoints).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
+    ap.add_argument("--protocol", default="both", choices=("paper", "extended", "both"))
+    ap.add_argument("--tasks", default=tasks_default, help="'all' or comma-separated task ids")
+    ap.add_argument("--gripper", default="franka")
+    ap.add_argument("--backend", default="mjx", choices=("mjx", "cpu", "mujoco"))
+    ap.add_argument("--seed", type=int, default=0, help="root PRNG key and scene seed (extended: seed*1000+i)")
+    ap.add_argument("--trials", type=int, default=5, help="paper protocol: trials per view")
+    ap.add_argument("--views", default="0,1,2", help="paper protocol: evaluation views")
+    ap.add_argument("--views-per-task", type=int, default=20, help="extended: random views per instance")
+    ap.add_argument("--instances", type=int, default=5, help="extended: object instances per task")
+    ap.add_argument("--trajectories", type=int, default=5, help="extended: ranked trajectories per view")
+    ap.add_argument("--no-render", action="store_true",
+                    help="blank images (camera parameters only): privileged policies (oracle/line/still) only")
+    ap.add_argument("--chunk", type=int, default=0, help="MJX: at most this many rollouts per call (0: all)")
+    ap.add_argument("--checkpoint", default=None, help="release folder for learned policies")
+
+
+def protocol_config(args) -> dict:
+    from envs.protocol import INSTANCE_STRIDE
+
+    return {"tasks": args.tasks, "gripper": args.gripper, "backend": args.backend, "seed": args.seed,
+            "render": not args.no_render, "chunk": args.chunk,
+            "paper": {"trials": args.trials, "views": args.views},
+            "extended": {"views_per_task": args.views_per_task, "instances": args.instances,
+                         "trajectories": args.trajectories,
+                         "instance_seeds": f"seed * {INSTANCE_STRIDE} + i, i < instances"}}
+
+
+def collect_all(policies: list[str], protocols: list[str], args) -> tuple[dict, dict]:
+    """-> ({(policy, protocol): trials}, {(policy, protocol): seconds})."""
+    from envs.protocol import collect_protocol
+
+    out, secs = {}, {}
+    for pol in policies:
+        for proto in protocols:
+            t0 = time.time()
+            out[(pol, proto)] = collect_protocol(
+                pol, proto, args.tasks, args.seed, args.gripper, render=not args.no_render, trials=args.trials,
+                views=args.views, views_per_task=args.views_per_task, instances=args.instances,
+                trajectories=args.trajectories)
+            secs[(pol, proto)] = time.time() - t0
+    return out, secs
+
+
+def execute_all(groups: dict, args) -> dict:
+    """Executes every group's trials in one ``run_chunked`` call; -> {group: results}."""
+    from envs.executor import ExecConfig
+    from envs.protocol import run_chunked
+
+    flat, spans = [], {}
+    for g, tr in groups.items():
+        spans[g] = (len(flat), len(flat) + len(tr))
+        flat += tr
+    res = run_chunked(flat, args.backend, ExecConfig(), chunk=args.chunk or None)
+    return {g: res[a:b] for g, (a, b) in spans.items()}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--policy", default="vidbot", help="any registered policy (oracle, line, still, vidbot, ...)")
+    add_common_args(ap, "all")
+    ap.add_argument("--out-dir", default="results/benchmark", help="'' to write nothing")
+    args = ap.parse_args(argv)
+    if args.checkpoint:
+        os.environ["VIDBOT_CHECKPOINT"] = args.checkpoint
+
+    from envs.executor import ExecConfig
+    from envs.protocol import (
+        PAPER_TABLE1,
+        bar_plot,
+        git_state,
+        markdown_table,
+        new_run_dir,
+        parse_protocols,
+        results_digest,
+        summarize_with_intervals,
+        trial_records,
+    )
+    from envs.tasks import parse_tasks
+
+    protocols = parse_protocols(args.protocol)
+    t0 = time.time()
+    trials, t_collect = collect_all([args.policy], protocols, args)
+    t1 = time.time()
+    results = execute_all(trials, args)
+    t_exec = time.time() - t1
+    n_tasks = len(parse_tasks(args.tasks))
+    paper = {"mean": PAPER_TABLE1[args.policy]} if args.policy in PAPER_TABLE1 else None
+    references = {k: v for k, v in PAPER_TABLE1.items() if k != args.policy}  # Table 1 baselines (+ VidBot)
+    config = {"experiment": "benchmark", "policy": args.policy, "protocols": protocols, **protocol_config(args),
+              "exec": dataclasses.asdict(ExecConfig()), "checkpoint": os.environ.get("VIDBOT_CHECKPOINT"),
+              "argv": sys.argv[1:] if argv is None else list(argv), "git": git_state()}
+    summaries, records, md = {}, {}, [f"# Benchmark: {args.policy}", ""]
+    for proto in protocols:
+        g = (args.policy, proto)
+        summaries[proto] = summarize_with_intervals(trials[g], results[g])
+        records[proto] = trial_records(trials[g], results[g])
+        md.append(markdown_table(summaries[proto], paper=paper, references=references,
+                                 title=f"{proto} protocol ({summaries[proto]['n']} trials)"))
+    if paper and n_tasks != 13:
+        md.append(f"Note: the paper's mean is over all 13 tasks; this run has {n_tasks}.\n")
+    md.append("Intervals: 95% Wilson score, trials treated as independent (optimistic: trials of one view and "
+              "instance are correlated).\n")
+    digest = results_digest(records)
+    out = {"config": config, "protocols": summaries, "digest": digest,
+           "timing_s": {"collect": {p: t_collect[(args.policy, p)] for p in protocols}, "execute": t_exec,
+                        "total": time.time() - t0}}
+    if args.out_dir:
+        run_dir = new_run_dir(args.out_dir)
+        files = {k: os.path.join(run_dir, k) for k in ("config.json", "metrics.json", "table.md", "success.png")}
+        with open(files["config.json"], "w") as f:
+            json.dump(config, f, indent=2)
+        with open(files["table.md"], "w") as f:
+            f.write("\n".join(md))
+        bar_plot({p: summaries[p] for p in protocols}, files["success.png"], title=f"{args.policy} success",
+                 paper={p: paper["mean"] for p in protocols} if paper else None)
+        out.update(out_dir=run_dir, files=list(files.values()))
+        with open(files["metrics.json"], "w") as f:
+            json.dump({**out, "trials": records}, f, indent=1)
+    print(json.dumps(out, indent=1))
+    return out
+
+
+if __name__ == "__main__":
+    main()
