@@ -82,6 +82,23 @@ def predict_observation(observation, key, *, trials: int = 1, ablation: str = "f
     return affordance.predict(params, batch, hands, key, weights, cfg)
 
 
+def predict_observations(observations, key, *, ablation: str = "full", gripper: str = "franka",
+                         checkpoint: str | None = None):
+    """One ``predict`` call for several observations sharing an instruction: row j draws with predict's
+    per-row stream of ``key`` (``fold_in``), so a row's result does not depend on the others."""
+    from vidbot_jax import affordance
+
+    instructions = {o.instruction for o in observations}
+    if len(instructions) != 1:
+        raise ValueError(f"observations must share one instruction; got {sorted(instructions)}")
+    cfg, params, _ = load_model(checkpoint)
+    cfg = dataclasses.replace(cfg, ablation=ablation)
+    cfg, weights = affordance.config_for_instruction(observations[0].instruction, cfg)
+    rows = [model_observation(o, cfg.goal) for o in observations]
+    batch = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *rows)
+    return affordance.predict(params, batch, hand_points(gripper, cfg.hand_points), key, weights, cfg)
+
+
 def to_env_affordance(aff, top_k: int = 1) -> Affordance:
     """Ranked model output (leading axis B) -> the executor's Affordance: each row's best (or its ``top_k``
     best, flattened row-major), approach = the inward normal (-normal)."""
@@ -100,7 +117,16 @@ def make_policy(ablation: str = "full"):
         aff = predict_observation(observation, key, trials=trials, ablation=ablation, gripper=gripper)
         return to_env_affordance(aff, top_k)
 
+    def many(observations, task, key, top_k: int = 1) -> list[Affordance]:
+        """Several observations of one task in one call -> each one's ``top_k`` best (a list)."""
+        gripper = getattr(task, "gripper", "franka") if task is not None else "franka"
+        gripper = getattr(gripper, "name", gripper)
+        aff = predict_observations(observations, key, ablation=ablation, gripper=gripper)
+        flat = to_env_affordance(aff, top_k)
+        return [flat[j * top_k:(j + 1) * top_k] for j in range(len(observations))]
+
     policy.batched_trials = True  # one call answers several trials (see the module docstring)
+    policy.many = many  # one call answers several observations (the extended protocol)
     return policy
 
 

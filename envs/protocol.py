@@ -17,7 +17,9 @@ evidence from the same environments:
   ``batched_trials``: ``policy(obs, task, key, trials=1, top_k=trajectories)``; other policies are called
   ``trajectories`` times with keys ``fold_in(call_key, r)``). The call key of (task number t, instance i,
   view j) is ``fold_in(fold_in(fold_in(PRNGKey(seed), t), i), j)``; it does not depend on which other tasks
-  are run.
+  are run. Policies that take several observations at once (``policy.many``: the learned ones) get the views
+  in groups of ``many_group`` (one compiled shape) with the group key ``fold_in(instance key, 10000 + g)``;
+  row j of a group draws with ``predict``'s per-row stream, recorded as the trial key ``[group key..., row]``.
 
 Per task that is ``instances * views_per_task * trajectories`` trials (5 x 20 x 5 = 500 by default).
 
@@ -162,7 +164,7 @@ def _key_list(key) -> list[int]:
 
 def collect_extended_trials(policy, tasks="all", views_per_task: int = 20, trajectories: int = 5,
                             instances: int = 5, seed: int = 0, gripper: str = "franka",
-                            render: bool = True) -> list[ExtendedTrial]:
+                            render: bool = True, many_group: int = 5) -> list[ExtendedTrial]:
     """The extended protocol's trials (module docstring): per task ``instances x views_per_task`` policy calls,
     each giving ``trajectories`` ranked trials. Ready for ``envs.evaluate.run_trials``.
 
@@ -170,6 +172,7 @@ def collect_extended_trials(policy, tasks="all", views_per_task: int = 20, traje
       policy: a registered policy name (or a policy callable).
       tasks: "all" or comma-separated ids/names (or a list of ids).
       render: render the observations; False passes blank images (privileged policies only).
+      many_group: views per call for policies that take several observations at once (``policy.many``).
     """
     if views_per_task < 1:
         raise ValueError(f"views_per_task must be >= 1; got {views_per_task}")
@@ -185,25 +188,46 @@ def collect_extended_trials(policy, tasks="all", views_per_task: int = 20, traje
         tnum = int(spec.task_id[1:])
         for i, iseed in enumerate(seeds):
             inst = build_task(spec.task_id, iseed, gripper)
-            for j, (view, attempts) in enumerate(draw_views(inst, views_per_task)):
-                obs = observe(inst, view) if render else blank_view_observation(inst, view)
-                call_key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, tnum), i), j)
-                if batched:
-                    affs = validate_affordance(pol(obs, inst, call_key, trials=1, top_k=trajectories), obs.K,
-                                               obs.shape)
-                    if affs.batch_shape[0] < trajectories:
-                        raise ValueError(f"policy returned {affs.batch_shape[0]} trajectories; {trajectories} "
-                                         "were asked for (top_k larger than the number of samples?)")
-                    rows = [(r, call_key, affs[r:r + 1]) for r in range(trajectories)]
-                else:
-                    rows = []
-                    for r in range(trajectories):
-                        k = jax.random.fold_in(call_key, r)
-                        rows.append((r, k, validate_affordance(pol(obs, inst, k), obs.K, obs.shape)[0:1]))
+            views = list(draw_views(inst, views_per_task))
+            obs_all = [observe(inst, view) if render else blank_view_observation(inst, view) for view, _ in views]
+            inst_key = jax.random.fold_in(jax.random.fold_in(root, tnum), i)
+            per_view: list[list] = []
+            if hasattr(pol, "many"):
+                # Views go to the policy in fixed-size groups (one compiled shape); view j's draw uses the
+                # group key's row stream, recorded as [group key, row].
+                for g in range(0, len(obs_all), many_group):
+                    group = obs_all[g:g + many_group]
+                    pad = group + group[-1:] * (many_group - len(group))
+                    gkey = jax.random.fold_in(inst_key, 10_000 + g // many_group)
+                    outs = pol.many(pad, inst, gkey, top_k=trajectories)[:len(group)]
+                    for row, (o, affs) in enumerate(zip(group, outs, strict=True)):
+                        affs = validate_affordance(affs, o.K, o.shape)
+                        if affs.batch_shape[0] < trajectories:
+                            raise ValueError(f"policy returned {affs.batch_shape[0]} trajectories; {trajectories} "
+                                             "were asked for (top_k larger than the number of samples?)")
+                        per_view.append([(r, _key_list(gkey) + [row], affs[r:r + 1]) for r in range(trajectories)])
+            else:
+                for j, obs in enumerate(obs_all):
+                    call_key = jax.random.fold_in(inst_key, j)
+                    if batched:
+                        affs = validate_affordance(pol(obs, inst, call_key, trials=1, top_k=trajectories), obs.K,
+                                                   obs.shape)
+                        if affs.batch_shape[0] < trajectories:
+                            raise ValueError(f"policy returned {affs.batch_shape[0]} trajectories; {trajectories} "
+                                             "were asked for (top_k larger than the number of samples?)")
+                        rows = [(r, _key_list(call_key), affs[r:r + 1]) for r in range(trajectories)]
+                    else:
+                        rows = []
+                        for r in range(trajectories):
+                            k = jax.random.fold_in(call_key, r)
+                            rows.append((r, _key_list(k), validate_affordance(pol(obs, inst, k), obs.K,
+                                                                              obs.shape)[0:1]))
+                    per_view.append(rows)
+            for j, ((view, attempts), obs, rows) in enumerate(zip(views, obs_all, per_view, strict=True)):
                 cam = np.asarray(obs.cam_from_world)
                 for r, k, aff in rows:
                     out.append(ExtendedTrial(
-                        task_id=spec.task_id, view=-1, trial=r, key=_key_list(k), instance=inst, aff=aff,
+                        task_id=spec.task_id, view=-1, trial=r, key=k, instance=inst, aff=aff,
                         cam_from_world=cam, instance_index=i, instance_seed=iseed, view_index=j, rank=r,
                         camera=view.to_json(), view_rng=[tnum, iseed, VIEW_STREAM], view_attempts=attempts))
     return out

@@ -4,30 +4,40 @@
 #
 #   OUT=/some/dir bash experiments/device_eval.sh
 #
-# Knobs: EXT_VIEWS (20) EXT_INSTANCES (5) EXT_TRAJ (5), ABL_VIEWS / ABL_INSTANCES (as EXT_*), LIMIT_* (seconds).
+# Knobs: DEADLINE (epoch s), EXT_VIEWS (20) EXT_INSTANCES (5) EXT_TRAJ (5), ABL_VIEWS (10) ABL_INSTANCES (2), LIMIT_* (seconds).
 set -uo pipefail
 OUT=${OUT:-results/device_eval}
 PYTHON=${PYTHON:-python}
 EXT_VIEWS=${EXT_VIEWS:-20}
 EXT_INSTANCES=${EXT_INSTANCES:-5}
 EXT_TRAJ=${EXT_TRAJ:-5}
-ABL_VIEWS=${ABL_VIEWS:-$EXT_VIEWS}
-ABL_INSTANCES=${ABL_INSTANCES:-$EXT_INSTANCES}
+ABL_VIEWS=${ABL_VIEWS:-10}
+ABL_INSTANCES=${ABL_INSTANCES:-2}
 mkdir -p "$OUT"
 export MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONUNBUFFERED=1
+DEADLINE=${DEADLINE:-0}  # optional: epoch seconds by which every step must have ended (later steps are skipped)
 step() {  # name limit command...
   local name=$1 limit=$2
   shift 2
   local t0
   t0=$(date +%s)
+  if [ "$DEADLINE" -gt 0 ]; then
+    local left=$((DEADLINE - t0))
+    if [ "$left" -lt 30 ]; then echo "{\"step\": \"$name\", \"skipped\": \"deadline\"}" | tee -a "$OUT/steps.jsonl"; return; fi
+    if [ "$left" -lt "$limit" ]; then limit=$left; fi
+  fi
   timeout "$limit" "$@" > "$OUT/$name.log" 2>&1
   echo "{\"step\": \"$name\", \"rc\": $?, \"wall_s\": $(($(date +%s) - t0))}" | tee -a "$OUT/steps.jsonl"
 }
-step table1 "${LIMIT_TABLE1:-200}" $PYTHON experiments/benchmark.py --policy vidbot --protocol both \
-  --views-per-task "$EXT_VIEWS" --instances "$EXT_INSTANCES" --trajectories "$EXT_TRAJ" --out-dir "$OUT/benchmark"
-step table2 "${LIMIT_TABLE2:-240}" $PYTHON experiments/ablation.py --protocol both \
-  --views-per-task "$ABL_VIEWS" --instances "$ABL_INSTANCES" --trajectories "$EXT_TRAJ" --out-dir "$OUT/ablation"
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jax_cache}  # shared by the steps below
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
+step table1_paper "${LIMIT_TABLE1:-150}" $PYTHON experiments/benchmark.py --policy vidbot --protocol paper \
+  --out-dir "$OUT/table1_paper"
+step table2_paper "${LIMIT_TABLE2:-170}" $PYTHON experiments/ablation.py --protocol paper --out-dir "$OUT/table2_paper"
+step table1_extended "${LIMIT_TABLE1_EXT:-150}" $PYTHON experiments/benchmark.py --policy vidbot --protocol extended \
+  --views-per-task "$EXT_VIEWS" --instances "$EXT_INSTANCES" --trajectories "$EXT_TRAJ" --out-dir "$OUT/table1_ext"
+step table2_extended "${LIMIT_TABLE2_EXT:-130}" $PYTHON experiments/ablation.py --protocol extended \
+  --views-per-task "$ABL_VIEWS" --instances "$ABL_INSTANCES" --trajectories "$EXT_TRAJ" --out-dir "$OUT/table2_ext"
 step bench_sampling "${LIMIT_SAMPLING:-60}" $PYTHON experiments/bench_sampling.py --repeats 3 --dtype bfloat16 \
   --collision field
-step bench_extraction "${LIMIT_EXTRACTION:-60}" $PYTHON experiments/bench_extraction.py --repeats 5
-step bench_coarse "${LIMIT_COARSE:-60}" $PYTHON experiments/bench_coarse.py --batch 32 --repeats 20
+step bench_extraction "${LIMIT_EXTRACTION:-50}" $PYTHON experiments/bench_extraction.py --repeats 5

@@ -2,6 +2,7 @@
 
     python experiments/make_release.py --goal runs/goal --contact runs/contact --fine runs/fine \
         --out assets/checkpoints [--dataset data/demos]
+    # or take one model from an existing release:  --contact-from-release /path/to/release
 
 The release's ``info`` records each run's configuration, steps, final losses, wall time and devices, and the
 dataset's build report, so ``assets/checkpoints/release.json`` says exactly what was trained on what.
@@ -29,17 +30,30 @@ def run_info(run: Path) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--goal", required=True)
-    ap.add_argument("--contact", required=True)
+    ap.add_argument("--contact", default=None)
+    ap.add_argument("--contact-from-release", default=None,
+                    help="take the contact predictor from an existing release folder instead of a run")
     ap.add_argument("--fine", required=True)
     ap.add_argument("--out", default=str(pretrained.default_release_dir()))
     ap.add_argument("--dataset", default=None, help="the dataset folder (its report.json goes into the info)")
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
     goal_cfg, goal = load_trained(args.goal, "goal")
-    contact_cfg, contact = load_trained(args.contact, "contact")
+    if (args.contact is None) == (args.contact_from_release is None):
+        ap.error("give exactly one of --contact and --contact-from-release")
+    if args.contact is not None:
+        contact_cfg, contact = load_trained(args.contact, "contact")
+        contact_info = run_info(Path(args.contact))
+    else:
+        rel_cfg, rel_params, rel_manifest = pretrained.load_release(args.contact_from_release)
+        contact_cfg, contact = rel_cfg.contact, rel_params.contact
+        contact_info = {"from_release": args.contact_from_release,
+                        "run": rel_manifest["info"].get("runs", {}).get("contact"),
+                        "dataset": rel_manifest["info"].get("dataset")}
     fine_cfg, fine_params = load_trained_fine(args.fine)
     config = AffordanceConfig(goal=goal_cfg, contact=contact_cfg, fine=fine_cfg)
-    info = {"runs": {k: run_info(Path(getattr(args, k))) for k in ("goal", "contact", "fine")}, "note": args.note}
+    info = {"runs": {"goal": run_info(Path(args.goal)), "contact": contact_info, "fine": run_info(Path(args.fine))},
+            "note": args.note}
     if args.dataset:
         rep = Path(args.dataset) / "report.json"
         if rep.is_file():

@@ -6,7 +6,7 @@
 #
 # Environment knobs (defaults = the release run):
 #   CLIPS (5000) FRAMES (24) WORKERS (all cores) SEED (0)   dataset: clips of the 13 families, frames per clip
-#   BUILD_BUDGET (280 s)   the build stops cleanly at this wall time; training uses the shards committed by then
+#   BUILD_BUDGET (250 s)   the build stops cleanly at this wall time; training uses the shards committed by then
 #   GOAL_STEPS CONTACT_STEPS FINE_STEPS (2500 2500 6000), COARSE_BATCH (32), FINE_BATCH (64), TRAIN_BUDGET (150 s
 #   per model, a safety net: a run stopped by it says so in its log and summary)
 #   SMALL=1   tiny models (a CPU dry run of the whole script)
@@ -18,7 +18,7 @@ CLIPS=${CLIPS:-5000}
 FRAMES=${FRAMES:-24}
 WORKERS=${WORKERS:-0}
 SEED=${SEED:-0}
-BUILD_BUDGET=${BUILD_BUDGET:-280}
+BUILD_BUDGET=${BUILD_BUDGET:-250}
 GOAL_STEPS=${GOAL_STEPS:-2500}
 CONTACT_STEPS=${CONTACT_STEPS:-2500}
 FINE_STEPS=${FINE_STEPS:-6000}

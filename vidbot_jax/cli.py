@@ -167,15 +167,19 @@ def train(
     time_budget_s: float = typer.Option(None, help="Stop (with a checkpoint) after this many seconds; re-run to "
                                                    "resume."),
     small: bool = typer.Option(False, help="Tiny model (CPU smoke runs; use with a small --image-hw)."),
+    size: str = typer.Option("default", help="default (the shipped sizes) | compact (CPU-scale models)."),
     image_hw: str = typer.Option("256x448", help="Synthetic image size HxW (with --synthetic)."),
 ) -> None:
     """Train a model with a jitted, data-parallel step; re-running the same command resumes exactly."""
+    if size not in ("default", "compact"):
+        console.print(f"[red]error:[/red] size must be 'default' or 'compact'; got {size!r}")
+        raise typer.Exit(2)
     if model not in ("goal", "contact", "fine"):
         console.print(f"[red]error:[/red] model must be 'goal', 'contact' or 'fine'; got {model!r}")
         raise typer.Exit(2)
     common = dict(out_dir=out_dir, data=data, steps=steps, batch_size=batch_size, seed=seed,
                   learning_rate=learning_rate, warmup_steps=warmup_steps, log_every=log_every,
-                  checkpoint_every=checkpoint_every, small=small, time_budget_s=time_budget_s)
+                  checkpoint_every=checkpoint_every, small=small, time_budget_s=time_budget_s, size=size)
     try:
         if model == "fine":
             from vidbot_jax.train.fine_cli import train_fine_main

@@ -180,6 +180,19 @@ def tiny_goal_config(height: int = 32, width: int = 56) -> GoalConfig:
                       dropout=0.0)
 
 
+def compact_goal_config(height: int = GOAL_INPUT_HW[0], width: int = GOAL_INPUT_HW[1]) -> GoalConfig:
+    """A ~0.4 M-parameter goal predictor with the default's five levels (CPU-scale training)."""
+    return GoalConfig(height=height, width=width, channels=(16, 32, 48, 64, 96), norm_groups=8, token_dim=96,
+                      num_latents=8, num_heads=4, depth_dim=64, depth_heads=4, depth_mlp_hidden=(64,),
+                      bbox_feature_dim=32)
+
+
+def compact_contact_config(crop_size: int = 128) -> ContactConfig:
+    """A ~0.4 M-parameter contact predictor on 128 x 128 crops (CPU-scale training)."""
+    return ContactConfig(crop_size=crop_size, channels=(16, 32, 48, 64, 96), norm_groups=8, token_dim=96,
+                         num_latents=8, num_heads=4)
+
+
 def tiny_contact_config(crop_size: int = 32) -> ContactConfig:
     """A few-thousand-parameter contact predictor for tests and CPU smoke runs."""
     return ContactConfig(crop_size=crop_size, channels=(8, 16, 16), norm_groups=8, token_dim=16, num_latents=4,
@@ -523,13 +536,23 @@ def readout_goal(prob: Array, depth_residual: Array, d_s: Array, K: Array, key: 
 
 def readout_contact(prob: Array, window: CropWindow, depth: Array, mask: Array, d_s: Array, K: Array,
                     key: Array, r: ReadoutConfig) -> PointSet:
-    """Contact heatmap (S, S) in crop pixels -> contact PointSet lifted with the observed depth (robust)."""
-    gmm, uv_crop, lp = _fit_and_sample(prob, key, r.contact_components, r)
+    """Contact heatmap (S, S) in crop pixels -> contact PointSet lifted with the observed depth (robust).
+
+    The crop window may reach past the image border; the contact lies on the visible object, so crop pixels
+    outside the image get probability 0 before the GMM fit, and the best contact is the most probable sample
+    whose depth was found (the most probable one overall if none was).
+    """
+    h, w = depth.shape
+    grid = crop_pixel_grid(window, prob.shape[0])
+    inside = ((grid[..., 0] >= -0.5) & (grid[..., 0] <= w - 0.5) & (grid[..., 1] >= -0.5)
+              & (grid[..., 1] <= h - 0.5))
+    gmm, uv_crop, lp = _fit_and_sample(jnp.where(inside, prob, 0.0), key, r.contact_components, r)
     uv = window.to_image(uv_crop)
+    uv = jnp.stack([jnp.clip(uv[:, 0], -0.5, w - 0.5), jnp.clip(uv[:, 1], -0.5, h - 0.5)], axis=-1)
     z, found = heatmaps.robust_depth(depth, uv, r.depth_window, r.min_depth_m, r.max_depth_m, r.outlier_mads,
                                      r.outlier_floor_m, d_s, mask)
     pts = heatmaps.lift(uv, z, K)
-    i = jnp.argmax(lp)
+    i = jnp.argmax(jnp.where(jnp.any(found), jnp.where(found, lp, -jnp.inf), lp))
     return PointSet(points=pts, uv=uv, log_prob=lp, best=pts[i], best_uv=uv[i], depth_found=found, gmm=gmm)
 
 

@@ -27,9 +27,12 @@ from vidbot_jax.train.loop import fit, jsonable
 from vidbot_jax.train.optim import OptimConfig
 
 
-def make_task(kind: str, image_hw: tuple[int, int], small: bool = False) -> CoarseTask:
-    """The task for a dataset of (H, W) images: default configs (tiny ones with ``small``) at that size."""
+def make_task(kind: str, image_hw: tuple[int, int], small: bool = False, size: str = "default") -> CoarseTask:
+    """The task for a dataset of (H, W) images: default configs at that size (``size="compact"``: the CPU-scale
+    ones; ``small``: tiny ones for tests)."""
     h, w = image_hw
+    if size == "compact":
+        return CoarseTask(kind, coarse.compact_goal_config(h, w), coarse.compact_contact_config())
     if small:
         return CoarseTask(kind, coarse.tiny_goal_config(h, w), coarse.tiny_contact_config())
     return CoarseTask(kind, coarse.GoalConfig(height=h, width=w), coarse.ContactConfig())
@@ -91,6 +94,7 @@ def train_coarse_main(
     stop_after: int | None = None,
     time_budget_s: float | None = None,
     progress: bool = True,
+    size: str = "default",
 ) -> dict[str, Any]:
     """Trains the ``kind`` ("goal" | "contact") predictor; returns a summary (final metrics, paths, timings).
 
@@ -102,7 +106,7 @@ def train_coarse_main(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ds, data_meta = load_dataset(data, synthetic, seed, image_hw, text_encoder)
-    task = make_task(kind, ds.image_hw, small)
+    task = make_task(kind, ds.image_hw, small, size)
     cfg = TrainConfig(batch_size=batch_size, steps=steps, seed=seed, log_every=log_every,
                       checkpoint_every=checkpoint_every,
                       optim=OptimConfig(learning_rate=learning_rate, warmup_steps=warmup_steps, total_steps=steps))

@@ -102,6 +102,13 @@ def small_fine_config() -> fine.FineConfig:
                            cond_heads=2)
 
 
+def compact_fine_config() -> fine.FineConfig:
+    """A ~1 M-parameter fine model for CPU-scale training (the default's structure, fewer channels)."""
+    return fine.FineConfig(tsdf_unet_features=(16, 32, 64), feature_dim=32, unet_base=16, unet_mults=(2, 4, 8),
+                           object_crop=32, vit_dim=64, vit_depth=2, vit_heads=2, vit_patch=8, cond_dim=128,
+                           cond_heads=2)
+
+
 def train_fine_main(
     *,
     out_dir: str | Path,
@@ -120,9 +127,11 @@ def train_fine_main(
     stop_after: int | None = None,
     time_budget_s: float | None = None,
     progress: bool = True,
+    size: str = "default",
 ) -> dict[str, Any]:
     """Trains the fine model on the dataset folder ``data``; returns a summary (as the coarse runs)."""
-    model_cfg = small_fine_config() if small else fine.FineConfig()
+    model_cfg = (small_fine_config() if small else compact_fine_config() if size == "compact"
+                 else fine.FineConfig())
     task = FineTask(model=model_cfg, num_steps=num_steps)
     ds = fine_samples_from_dataset(data, model_cfg, text_encoder)
     cfg = TrainConfig(batch_size=batch_size, steps=steps, seed=seed, log_every=log_every,
