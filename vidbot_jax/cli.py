@@ -169,6 +169,7 @@ def train(
     small: bool = typer.Option(False, help="Tiny model (CPU smoke runs; use with a small --image-hw)."),
     size: str = typer.Option("default", help="default (the shipped sizes) | compact (CPU-scale models)."),
     image_hw: str = typer.Option("256x448", help="Synthetic image size HxW (with --synthetic)."),
+    resize_hw: str = typer.Option(None, help="goal/contact: resize the dataset's images to HxW (CPU-scale runs)."),
 ) -> None:
     """Train a model with a jitted, data-parallel step; re-running the same command resumes exactly."""
     if size not in ("default", "compact"):
@@ -190,10 +191,14 @@ def train(
         else:
             from vidbot_jax.train.coarse_cli import train_coarse_main
 
-            hw = tuple(int(x) for x in image_hw.lower().split("x"))
-            if len(hw) != 2:
-                raise ValueError(f"image_hw must be HxW, e.g. 256x448; got {image_hw!r}")
-            summary = train_coarse_main(model, synthetic=synthetic, image_hw=hw, **common)
+            def parse_hw(text: str, name: str) -> tuple[int, int]:
+                hw = tuple(int(x) for x in text.lower().split("x"))
+                if len(hw) != 2:
+                    raise ValueError(f"{name} must be HxW, e.g. 256x448; got {text!r}")
+                return hw
+
+            summary = train_coarse_main(model, synthetic=synthetic, image_hw=parse_hw(image_hw, "image_hw"),
+                                        resize_hw=parse_hw(resize_hw, "resize_hw") if resize_hw else None, **common)
     except (ValueError, FileNotFoundError) as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e

@@ -55,16 +55,43 @@ def load_trained(run_dir: str | Path, kind: str):
     return cfg, checkpoint.load_params(run / "params_ema")
 
 
-def load_dataset(data: str | None, synthetic: int, seed: int, image_hw: tuple[int, int], text_encoder=None):
-    """An ``.npz`` of samples (``batches`` layout) or ``synthetic`` ray-cast samples of size ``image_hw``."""
+def resize_samples(arrays: dict[str, np.ndarray], height: int, width: int) -> dict[str, np.ndarray]:
+    """Resizes every sample's rgb / depth / mask to (height, width), scaling K and the boxes (pixel edges);
+    the 3D labels do not change."""
+    out = dict(arrays)
+    rgb, depth, K, mask = [], [], [], []
+    for i in range(arrays["rgb"].shape[0]):
+        r, d, k, m = coarse.resize_observation(arrays["rgb"][i], arrays["depth"][i], arrays["K"][i], height, width,
+                                               arrays["mask"][i])
+        rgb.append(r)
+        depth.append(d)
+        K.append(k)
+        mask.append(m)
+    h0, w0 = arrays["rgb"].shape[1:3]
+    out.update(rgb=np.stack(rgb), depth=np.stack(depth), K=np.stack(K), mask=np.stack(mask))
+    if "bbox" in arrays:
+        s = np.asarray([width / w0, height / h0, width / w0, height / h0], np.float32)
+        out["bbox"] = ((arrays["bbox"] + 0.5) * s - 0.5).astype(np.float32)
+    return out
+
+
+def load_dataset(data: str | None, synthetic: int, seed: int, image_hw: tuple[int, int], text_encoder=None,
+                 resize_hw: tuple[int, int] | None = None):
+    """An ``.npz`` of samples (``batches`` layout), a dataset folder, or ``synthetic`` ray-cast samples of size
+    ``image_hw``. ``resize_hw``: resize the loaded samples' images to this (H, W) (CPU-scale runs)."""
     if data is not None:
         if Path(data).is_dir():
             from vidbot_jax.data.loader import AffordanceDataset, to_coarse_arrays
 
             arrays, instructions = to_coarse_arrays(AffordanceDataset(str(data)))
+            if resize_hw is not None and tuple(resize_hw) != arrays["rgb"].shape[1:3]:
+                arrays = resize_samples(arrays, *resize_hw)
             return batches.complete_arrays(dict(arrays, instruction=np.asarray(instructions)), text_encoder), {
-                "data": str(data), "format": "dataset"}
-        return batches.load_npz(data, text_encoder), {"data": str(data)}
+                "data": str(data), "format": "dataset", "resize_hw": resize_hw}
+        ds = batches.load_npz(data, text_encoder)
+        if resize_hw is not None and tuple(resize_hw) != ds.image_hw:
+            ds = batches.CoarseDataset(resize_samples(ds.arrays, *resize_hw), ds.instructions)
+        return ds, {"data": str(data), "resize_hw": resize_hw}
     if synthetic <= 0:
         raise ValueError("give data (an .npz of samples) or synthetic > 0")
     from vidbot_jax.train import synthetic_coarse
@@ -95,6 +122,7 @@ def train_coarse_main(
     time_budget_s: float | None = None,
     progress: bool = True,
     size: str = "default",
+    resize_hw: tuple[int, int] | None = None,
 ) -> dict[str, Any]:
     """Trains the ``kind`` ("goal" | "contact") predictor; returns a summary (final metrics, paths, timings).
 
@@ -105,7 +133,7 @@ def train_coarse_main(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    ds, data_meta = load_dataset(data, synthetic, seed, image_hw, text_encoder)
+    ds, data_meta = load_dataset(data, synthetic, seed, image_hw, text_encoder, resize_hw)
     task = make_task(kind, ds.image_hw, small, size)
     cfg = TrainConfig(batch_size=batch_size, steps=steps, seed=seed, log_every=log_every,
                       checkpoint_every=checkpoint_every,

@@ -103,8 +103,8 @@ def small_fine_config() -> fine.FineConfig:
 
 
 def compact_fine_config() -> fine.FineConfig:
-    """A ~1 M-parameter fine model for CPU-scale training (the default's structure, fewer channels)."""
-    return fine.FineConfig(tsdf_unet_features=(16, 32, 64), feature_dim=32, unet_base=16, unet_mults=(2, 4, 8),
+    """A ~0.8 M-parameter fine model for CPU-scale training (the default's structure, fewer channels)."""
+    return fine.FineConfig(tsdf_unet_features=(8, 16, 32), feature_dim=16, unet_base=16, unet_mults=(2, 4, 8),
                            object_crop=32, vit_dim=64, vit_depth=2, vit_heads=2, vit_patch=8, cond_dim=128,
                            cond_heads=2)
 
