@@ -38,6 +38,7 @@ def test_fine_samples_hold_the_label_and_its_observation(dataset):
     np.testing.assert_array_equal(b.traj[0], a["traj"][1])
 
 
+@pytest.mark.slow  # compiles the fine train step (about 2 min on a 2-core CPU)
 def test_time_budget_stops_training_with_a_checkpoint(dataset, tmp_path):
     out = fine_cli.train_fine_main(out_dir=tmp_path / "run", data=str(dataset), steps=50, batch_size=2, small=True,
                                    num_steps=10, warmup_steps=1, text_encoder=random_text_encoder(),
