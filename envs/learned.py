@@ -110,17 +110,21 @@ def to_env_affordance(aff, top_k: int = 1) -> Affordance:
                       trajectory=traj.reshape(b * k, *traj.shape[2:]).astype(np.float32))
 
 
+def _gripper_name(task) -> str:
+    """The task instance's gripper name (``franka`` without an instance)."""
+    gripper = getattr(task, "gripper", "franka") if task is not None else "franka"
+    return getattr(gripper, "name", gripper)
+
+
 def make_policy(ablation: str = "full"):
     def policy(observation, task, key, trials: int = 1, top_k: int = 1) -> Affordance:
-        gripper = getattr(task, "gripper", "franka") if task is not None else "franka"
-        gripper = getattr(gripper, "name", gripper)
+        gripper = _gripper_name(task)
         aff = predict_observation(observation, key, trials=trials, ablation=ablation, gripper=gripper)
         return to_env_affordance(aff, top_k)
 
     def many(observations, task, key, top_k: int = 1) -> list[Affordance]:
         """Several observations of one task in one call -> each one's ``top_k`` best (a list)."""
-        gripper = getattr(task, "gripper", "franka") if task is not None else "franka"
-        gripper = getattr(gripper, "name", gripper)
+        gripper = _gripper_name(task)
         aff = predict_observations(observations, key, ablation=ablation, gripper=gripper)
         flat = to_env_affordance(aff, top_k)
         return [flat[j * top_k:(j + 1) * top_k] for j in range(len(observations))]

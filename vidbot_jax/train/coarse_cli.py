@@ -22,8 +22,8 @@ import numpy as np
 
 from vidbot_jax import coarse
 from vidbot_jax.train import batches, checkpoint
-from vidbot_jax.train.coarse_step import CoarseTask, TrainConfig
-from vidbot_jax.train.loop import fit, jsonable
+from vidbot_jax.train.coarse_step import CoarseTask
+from vidbot_jax.train.loop import fit, jsonable, train_config
 from vidbot_jax.train.optim import OptimConfig
 
 
@@ -135,9 +135,8 @@ def train_coarse_main(
     out.mkdir(parents=True, exist_ok=True)
     ds, data_meta = load_dataset(data, synthetic, seed, image_hw, text_encoder, resize_hw)
     task = make_task(kind, ds.image_hw, small, size)
-    cfg = TrainConfig(batch_size=batch_size, steps=steps, seed=seed, log_every=log_every,
-                      checkpoint_every=checkpoint_every,
-                      optim=OptimConfig(learning_rate=learning_rate, warmup_steps=warmup_steps, total_steps=steps))
+    cfg = train_config(steps=steps, batch_size=batch_size, seed=seed, learning_rate=learning_rate,
+                       warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
     config = {"task": jsonable(task), "train": jsonable(cfg), "data": data_meta, "num_samples": len(ds),
               "devices": [str(d) for d in jax.devices()]}
     result = fit(task, ds, cfg, out, config, resume=resume, stop_after=stop_after, time_budget_s=time_budget_s,

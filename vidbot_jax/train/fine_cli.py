@@ -21,9 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from vidbot_jax import coarse, fine, tsdf
-from vidbot_jax.train.coarse_step import TrainConfig
 from vidbot_jax.train.fine_step import FineBatch, FineTask
-from vidbot_jax.train.loop import fit, jsonable
+from vidbot_jax.train.loop import fit, jsonable, train_config
 from vidbot_jax.train.optim import OptimConfig
 
 
@@ -134,9 +133,8 @@ def train_fine_main(
                  else fine.FineConfig())
     task = FineTask(model=model_cfg, num_steps=num_steps)
     ds = fine_samples_from_dataset(data, model_cfg, text_encoder)
-    cfg = TrainConfig(batch_size=batch_size, steps=steps, seed=seed, log_every=log_every,
-                      checkpoint_every=checkpoint_every,
-                      optim=OptimConfig(learning_rate=learning_rate, warmup_steps=warmup_steps, total_steps=steps))
+    cfg = train_config(steps=steps, batch_size=batch_size, seed=seed, learning_rate=learning_rate,
+                       warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
     config = {"task": jsonable(task), "train": jsonable(cfg), "data": {"data": str(data), "format": "dataset"},
               "num_samples": len(ds), "devices": [str(d) for d in jax.devices()]}
     result = fit(task, ds, cfg, Path(out_dir), config, resume=resume, stop_after=stop_after,

@@ -40,6 +40,16 @@ def jsonable(x: Any) -> Any:
     return x
 
 
+def train_config(*, steps: int, batch_size: int, seed: int, learning_rate: float, warmup_steps: int,
+                 log_every: int, checkpoint_every: int) -> TrainConfig:
+    """The loop settings of a CLI run (the schedule spans ``steps``)."""
+    from vidbot_jax.train.optim import OptimConfig
+
+    return TrainConfig(batch_size=batch_size, steps=steps, seed=seed, log_every=log_every,
+                       checkpoint_every=checkpoint_every,
+                       optim=OptimConfig(learning_rate=learning_rate, warmup_steps=warmup_steps, total_steps=steps))
+
+
 def plot_losses(log: list[dict], path: Path) -> None:
     """PNG of every logged loss term against the step (log scale)."""
     import matplotlib
