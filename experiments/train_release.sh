@@ -9,6 +9,10 @@
 #   BUILD_BUDGET (250 s)   the build stops cleanly at this wall time; training uses the shards committed by then
 #   GOAL_STEPS CONTACT_STEPS FINE_STEPS (2500 2500 6000), COARSE_BATCH (32), FINE_BATCH (64), TRAIN_BUDGET (150 s
 #   per model, a safety net: a run stopped by it says so in its log and summary)
+#   GOAL_HW CONTACT_HW (empty: the dataset's 256x448)   train that predictor on images resized to HxW
+#   WARM_COMPILE (1)   while the build runs, compile each training step once (on the first committed shard) into
+#       the persistent compilation cache, so that the real runs start stepping at once (a GPU compile of the
+#       goal predictor took 128 s otherwise); the warm-up runs go to $OUT_ROOT/warm/
 #   SMALL=1   tiny models (a CPU dry run of the whole script)
 # The three trainings run concurrently on the one GPU (each takes a share of its memory: the goal predictor at
 # 256x448 needs about 0.65 GB of activations per sample, so its batch is 32).
@@ -26,6 +30,9 @@ COARSE_BATCH=${COARSE_BATCH:-32}
 FINE_BATCH=${FINE_BATCH:-64}
 WARMUP=${WARMUP:-200}
 TRAIN_BUDGET=${TRAIN_BUDGET:-150}
+GOAL_HW=${GOAL_HW:-}
+CONTACT_HW=${CONTACT_HW:-}
+WARM_COMPILE=${WARM_COMPILE:-1}
 DATA=${DATA:-$OUT_ROOT/dataset}
 SMALL_FLAG=""
 if [ "${SMALL:-0}" = "1" ]; then SMALL_FLAG="--small"; fi
@@ -34,28 +41,48 @@ VIDBOT="$PYTHON -m vidbot_jax.cli"
 mkdir -p "$OUT_ROOT"
 export MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONUNBUFFERED=1
 
+export XLA_PYTHON_CLIENT_PREALLOCATE=false
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$OUT_ROOT/jax_cache}
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
+hw_flag() { if [ -n "$1" ]; then echo "--resize-hw $1"; fi; }
+train() {  # model steps batch memory-fraction out-dir budget hw
+  XLA_PYTHON_CLIENT_MEM_FRACTION=$4 $VIDBOT train "$1" --out-dir "$5" --data "$DATA" --steps "$2" \
+    --batch-size "$3" --seed "$SEED" --warmup-steps "$WARMUP" --log-every 50 --checkpoint-every 100000 \
+    --time-budget-s "$6" $(hw_flag "$7") $SMALL_FLAG
+}
+train_all() {  # out-root budget: the three trainings concurrently on the one GPU
+  train goal "$GOAL_STEPS" "$COARSE_BATCH" 0.42 "$1/goal" "$2" "$GOAL_HW" > "$1/goal.log" 2>&1 & p1=$!
+  train contact "$CONTACT_STEPS" "$COARSE_BATCH" 0.30 "$1/contact" "$2" "$CONTACT_HW" > "$1/contact.log" 2>&1 & p2=$!
+  train fine "$FINE_STEPS" "$FINE_BATCH" 0.22 "$1/fine" "$2" "" > "$1/fine.log" 2>&1 & p3=$!
+  local rc=0
+  wait $p1 || rc=1
+  wait $p2 || rc=1
+  wait $p3 || rc=1
+  return $rc
+}
+
 t0=$(date +%s)
 $VIDBOT build-dataset --out-dir "$DATA" --num-clips "$CLIPS" --workers "$WORKERS" --seed "$SEED" --source demos \
   --frames "$FRAMES" --height 256 --width 448 --colmap-first-octave 0 --colmap-features 1024 \
-  --time-budget-s "$BUILD_BUDGET" 2>&1 | grep -v "^I20\|^W20" | tail -25
+  --time-budget-s "$BUILD_BUDGET" > "$OUT_ROOT/build.log" 2>&1 & pb=$!
+if [ "$WARM_COMPILE" = "1" ]; then
+  # The compiled step depends on the shapes and configs only (not on the data), so one shard is enough.
+  until ls "$DATA"/shards/*.json > /dev/null 2>&1 || ! kill -0 $pb 2> /dev/null; do sleep 2; done
+  mkdir -p "$OUT_ROOT/warm"
+  (train_all "$OUT_ROOT/warm" 0 && echo "{\"warm_compile_s\": $(($(date +%s) - t0))}" > "$OUT_ROOT/warm/done.json") &
+  pw=$!
+fi
+wait $pb
+grep -v "^I20\|^W20" "$OUT_ROOT/build.log" | tail -25
 t1=$(date +%s)
 echo "{\"build_wall_s\": $((t1 - t0))}" > "$OUT_ROOT/build_time.json"
-
-export XLA_PYTHON_CLIENT_PREALLOCATE=false
-train() {  # model steps batch memory-fraction
-  XLA_PYTHON_CLIENT_MEM_FRACTION=$4 $VIDBOT train "$1" --out-dir "$OUT_ROOT/$1" --data "$DATA" --steps "$2" \
-    --batch-size "$3" --seed "$SEED" --warmup-steps "$WARMUP" --log-every 50 --checkpoint-every 100000 \
-    --time-budget-s "$TRAIN_BUDGET" $SMALL_FLAG > "$OUT_ROOT/$1.log" 2>&1
-}
-train goal "$GOAL_STEPS" "$COARSE_BATCH" 0.42 & p1=$!
-train contact "$CONTACT_STEPS" "$COARSE_BATCH" 0.30 & p2=$!
-train fine "$FINE_STEPS" "$FINE_BATCH" 0.22 & p3=$!
+if [ "$WARM_COMPILE" = "1" ]; then wait $pw || echo "warm-up compile failed (the real runs compile themselves)"; fi
+t1b=$(date +%s)
 status=0
-wait $p1 || status=1
-wait $p2 || status=1
-wait $p3 || status=1
+train_all "$OUT_ROOT" "$TRAIN_BUDGET" || status=1
 t2=$(date +%s)
-echo "{\"build_wall_s\": $((t1 - t0)), \"train_wall_s\": $((t2 - t1))}" > "$OUT_ROOT/build_time.json"
+echo "{\"build_wall_s\": $((t1 - t0)), \"warm_wait_s\": $((t1b - t1)), \"train_wall_s\": $((t2 - t1b))}" \
+  > "$OUT_ROOT/build_time.json"
 for m in goal contact fine; do tail -c 1500 "$OUT_ROOT/$m.log"; done
 if [ $status -ne 0 ]; then echo "a training run failed"; exit 1; fi
 $PYTHON experiments/make_release.py --goal "$OUT_ROOT/goal" --contact "$OUT_ROOT/contact" --fine "$OUT_ROOT/fine" \
