@@ -4,7 +4,8 @@
 #
 #   OUT=/some/dir bash experiments/device_eval.sh
 #
-# Knobs: DEADLINE (epoch s), EXT_VIEWS (20) EXT_INSTANCES (5) EXT_TRAJ (5), ABL_VIEWS (10) ABL_INSTANCES (2), LIMIT_* (seconds).
+# Knobs: STEPS (the steps to run, in order; default all), CHECKPOINT (release folder; default the shipped one),
+# DEADLINE (epoch s), EXT_VIEWS (20) EXT_INSTANCES (5) EXT_TRAJ (5), ABL_VIEWS (10) ABL_INSTANCES (2), LIMIT_* (seconds).
 set -uo pipefail
 OUT=${OUT:-results/device_eval}
 PYTHON=${PYTHON:-python}
@@ -31,13 +32,25 @@ step() {  # name limit command...
 }
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jax_cache}  # shared by the steps below
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
-step table1_paper "${LIMIT_TABLE1:-150}" $PYTHON experiments/benchmark.py --policy vidbot --protocol paper \
-  --out-dir "$OUT/table1_paper"
-step table2_paper "${LIMIT_TABLE2:-170}" $PYTHON experiments/ablation.py --protocol paper --out-dir "$OUT/table2_paper"
-step table1_extended "${LIMIT_TABLE1_EXT:-150}" $PYTHON experiments/benchmark.py --policy vidbot --protocol extended \
-  --views-per-task "$EXT_VIEWS" --instances "$EXT_INSTANCES" --trajectories "$EXT_TRAJ" --out-dir "$OUT/table1_ext"
-step table2_extended "${LIMIT_TABLE2_EXT:-130}" $PYTHON experiments/ablation.py --protocol extended \
-  --views-per-task "$ABL_VIEWS" --instances "$ABL_INSTANCES" --trajectories "$EXT_TRAJ" --out-dir "$OUT/table2_ext"
-step bench_sampling "${LIMIT_SAMPLING:-60}" $PYTHON experiments/bench_sampling.py --repeats 3 --dtype bfloat16 \
-  --collision field
-step bench_extraction "${LIMIT_EXTRACTION:-50}" $PYTHON experiments/bench_extraction.py --repeats 5
+STEPS=${STEPS:-table1_paper table2_paper table1_extended table2_extended bench_sampling bench_extraction}
+CKPT_FLAG=""
+if [ -n "${CHECKPOINT:-}" ]; then CKPT_FLAG="--checkpoint $CHECKPOINT"; fi
+for s in $STEPS; do
+  case $s in
+    table1_paper) step table1_paper "${LIMIT_TABLE1:-150}" $PYTHON experiments/benchmark.py --policy vidbot \
+      --protocol paper --out-dir "$OUT/table1_paper" $CKPT_FLAG ;;
+    table2_paper) step table2_paper "${LIMIT_TABLE2:-170}" $PYTHON experiments/ablation.py --protocol paper \
+      --out-dir "$OUT/table2_paper" $CKPT_FLAG ;;
+    table1_extended) step table1_extended "${LIMIT_TABLE1_EXT:-150}" $PYTHON experiments/benchmark.py \
+      --policy vidbot --protocol extended --views-per-task "$EXT_VIEWS" --instances "$EXT_INSTANCES" \
+      --trajectories "$EXT_TRAJ" --out-dir "$OUT/table1_ext" $CKPT_FLAG ;;
+    table2_extended) step table2_extended "${LIMIT_TABLE2_EXT:-130}" $PYTHON experiments/ablation.py \
+      --protocol extended --views-per-task "$ABL_VIEWS" --instances "$ABL_INSTANCES" --trajectories "$EXT_TRAJ" \
+      --out-dir "$OUT/table2_ext" $CKPT_FLAG ;;
+    bench_sampling) step bench_sampling "${LIMIT_SAMPLING:-60}" $PYTHON experiments/bench_sampling.py --repeats 3 \
+      --dtype bfloat16 --collision field ;;
+    bench_extraction) step bench_extraction "${LIMIT_EXTRACTION:-50}" $PYTHON experiments/bench_extraction.py \
+      --repeats 5 ;;
+    *) echo "unknown step $s" >&2; exit 2 ;;
+  esac
+done

@@ -142,3 +142,24 @@ def test_predict_coarse_batched_jitted(samples):
     np.testing.assert_array_equal(np.asarray(again.contact.points), np.asarray(pred.contact.points))
     other = coarse.predict_coarse(gp, cp, obs, jax.random.PRNGKey(2), goal_cfg=GOAL, contact_cfg=CONTACT)
     assert not np.allclose(np.asarray(other.goal.uv), uv)
+
+
+def test_contact_readout_stays_on_the_object_mask():
+    """A heatmap whose strongest blob lies off the object (where the masked input carries no information) still
+    gives a best contact on the object mask, with the observed depth there."""
+    h, w, s = 40, 60, 32
+    depth = jnp.full((h, w), 2.0).at[10:30, 20:40].set(1.0)  # the object is nearer
+    mask = jnp.zeros((h, w), bool).at[10:30, 20:40].set(True)
+    K = jnp.array([[50.0, 0, 29.5], [0, 50.0, 19.5], [0, 0, 1]])
+    window = coarse.CropWindow(origin=jnp.array([10.0, 0.0]), scale=jnp.array(40.0 / s))
+    grid = np.asarray(coarse.crop_pixel_grid(window, s))
+    uv_on = np.array([25.0, 20.0])  # on the object
+    uv_off = np.array([45.0, 35.0])  # off it (background)
+    d_on = np.sum((grid - uv_on) ** 2, -1)
+    d_off = np.sum((grid - uv_off) ** 2, -1)
+    prob = jnp.asarray(0.4 * np.exp(-d_on / 4.0) + 0.9 * np.exp(-d_off / 4.0))
+    r = coarse.ReadoutConfig()
+    out = coarse.readout_contact(prob, window, depth, mask, jnp.asarray(1.5), K, jax.random.key(0), r)
+    best = np.asarray(out.best_uv)
+    assert np.linalg.norm(best - uv_on) < 3.0, best
+    assert abs(float(out.best[2]) - 1.0) < 1e-5

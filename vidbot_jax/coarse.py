@@ -538,21 +538,27 @@ def readout_contact(prob: Array, window: CropWindow, depth: Array, mask: Array, 
                     key: Array, r: ReadoutConfig) -> PointSet:
     """Contact heatmap (S, S) in crop pixels -> contact PointSet lifted with the observed depth (robust).
 
-    The crop window may reach past the image border; the contact lies on the visible object, so crop pixels
-    outside the image get probability 0 before the GMM fit, and the best contact is the most probable sample
-    whose depth was found (the most probable one overall if none was).
+    The contact lies on the visible object: crop pixels outside the image or the object mask get probability 0
+    before the GMM fit (the network never sees them: its input is masked), unless that leaves nothing (then the
+    in-image pixels are used). The best contact is the most probable sample that lies on the mask with its depth
+    found; failing that, the most probable one with depth found; failing that, the most probable one.
     """
     h, w = depth.shape
     grid = crop_pixel_grid(window, prob.shape[0])
     inside = ((grid[..., 0] >= -0.5) & (grid[..., 0] <= w - 0.5) & (grid[..., 1] >= -0.5)
               & (grid[..., 1] <= h - 0.5))
-    gmm, uv_crop, lp = _fit_and_sample(jnp.where(inside, prob, 0.0), key, r.contact_components, r)
+    on_object = bilinear_sample(mask.astype(jnp.float32), grid, mode="constant", cval=0.0) >= 0.5
+    support = jnp.where(jnp.any(inside & on_object), inside & on_object, inside)
+    gmm, uv_crop, lp = _fit_and_sample(jnp.where(support, prob, 0.0), key, r.contact_components, r)
     uv = window.to_image(uv_crop)
     uv = jnp.stack([jnp.clip(uv[:, 0], -0.5, w - 0.5), jnp.clip(uv[:, 1], -0.5, h - 0.5)], axis=-1)
     z, found = heatmaps.robust_depth(depth, uv, r.depth_window, r.min_depth_m, r.max_depth_m, r.outlier_mads,
                                      r.outlier_floor_m, d_s, mask)
     pts = heatmaps.lift(uv, z, K)
-    i = jnp.argmax(jnp.where(jnp.any(found), jnp.where(found, lp, -jnp.inf), lp))
+    pix = jnp.round(uv).astype(jnp.int32)
+    on_mask = mask[jnp.clip(pix[:, 1], 0, h - 1), jnp.clip(pix[:, 0], 0, w - 1)] & found
+    eligible = jnp.where(jnp.any(on_mask), on_mask, jnp.where(jnp.any(found), found, True))
+    i = jnp.argmax(jnp.where(eligible, lp, -jnp.inf))
     return PointSet(points=pts, uv=uv, log_prob=lp, best=pts[i], best_uv=uv[i], depth_found=found, gmm=gmm)
 
 
