@@ -24,6 +24,7 @@ import numpy as np
 from envs.executor import H_DEFAULT, Affordance
 
 PolicyFn = Callable[..., Affordance]
+BASELINE_NAMES = ("vrb",)  # registered by envs.baselines on first use
 POLICIES: dict[str, PolicyFn] = {}
 
 
@@ -40,6 +41,8 @@ def register_policy(name: str):
 def get_policy(name: str) -> PolicyFn:
     if name.startswith("vidbot") and name not in POLICIES:
         import envs.learned  # noqa: F401  (registers the learned policies; imports vidbot_jax)
+    if name in BASELINE_NAMES and name not in POLICIES:
+        import envs.baselines  # noqa: F401  (registers the Table 1 baselines)
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; valid policies: {', '.join(sorted(POLICIES))}")
     return POLICIES[name]

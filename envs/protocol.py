@@ -50,8 +50,21 @@ VIEW_STREAM = 11  # third entry of the view generator's seed sequence (envs.demo
 VIEW_MARGIN_PX = 8.0
 MAX_VIEW_ATTEMPTS = 20
 
-# Paper figures (average success %), DESIGN §7. Per-task paper numbers are not known.
-PAPER_TABLE1 = {"vidbot": 88.2, "GAPartNet": 51.1, "Where2Act": 58.5, "Octo*": 69.2, "VRB": 59.0, "GFlow": 61.0}
+# Paper figures (success %), Table 1 of the paper (T01..T13 then the average; None: not evaluated).
+_T1_ROWS = {
+    "GAPartNet": (73.3, 13.3, 66.7, 33.3, 53.3, 53.3, 40.0, 66.7, 60.0, None, None, None, None, 51.1),
+    "Where2Act": (86.7, 53.3, 60.0, 0.0, 46.7, 66.7, 60.0, 100.0, 53.3, None, None, None, None, 58.5),
+    "Octo*": (93.3, 33.3, 93.3, 66.7, 60.0, 46.7, 80.0, 80.0, 53.3, 100.0, 66.7, 53.3, 73.3, 69.2),
+    "VRB": (100.0, 20.0, 100.0, 46.7, 66.7, 53.3, 40.0, 26.7, 46.7, 100.0, 60.0, 46.7, 60.0, 59.0),
+    "GFlow": (100.0, 33.3, 100.0, 6.7, 60.0, 53.3, 6.7, 26.7, 73.3, 93.3, 100.0, 60.0, 80.0, 61.0),
+    "vidbot": (100.0, 93.3, 100.0, 66.7, 80.0, 86.7, 100.0, 66.7, 86.7, 100.0, 100.0, 66.7, 100.0, 88.2),
+}
+PAPER_TABLE1_TASKS = {row: {**{f"T{i + 1:02d}": v for i, v in enumerate(vals[:13]) if v is not None},
+                            "mean": vals[13]} for row, vals in _T1_ROWS.items()}
+PAPER_TABLE1 = {row: vals[13] for row, vals in _T1_ROWS.items()}
+# Our policy name -> its row in the paper's Table 1.
+POLICY_PAPER_ROW = {"vidbot": "vidbot", "vrb": "VRB", "octo": "Octo*", "where2act": "Where2Act", "gflow": "GFlow",
+                    "gapartnet": "GAPartNet"}
 TABLE1_BASELINES = {k: v for k, v in PAPER_TABLE1.items() if k != "vidbot"}
 ABLATION_TASKS = ("T02", "T04", "T05", "T06", "T09", "T11")
 ABLATION_POLICIES = ("vidbot", "vidbot-V1", "vidbot-V2", "vidbot-V3", "vidbot-V4", "vidbot-V5")

@@ -99,6 +99,8 @@ def main(argv=None) -> dict:
     from envs.executor import ExecConfig
     from envs.protocol import (
         PAPER_TABLE1,
+        PAPER_TABLE1_TASKS,
+        POLICY_PAPER_ROW,
         bar_plot,
         git_state,
         markdown_table,
@@ -117,8 +119,9 @@ def main(argv=None) -> dict:
     results = execute_all(trials, args)
     t_exec = time.time() - t1
     n_tasks = len(parse_tasks(args.tasks))
-    paper = {"mean": PAPER_TABLE1[args.policy]} if args.policy in PAPER_TABLE1 else None
-    references = {k: v for k, v in PAPER_TABLE1.items() if k != args.policy}  # Table 1 baselines (+ VidBot)
+    row = POLICY_PAPER_ROW.get(args.policy)
+    paper = PAPER_TABLE1_TASKS[row] if row else None  # this policy's paper row, per task and mean
+    references = {k: v for k, v in PAPER_TABLE1.items() if k != row}  # the other Table 1 rows
     config = {"experiment": "benchmark", "policy": args.policy, "protocols": protocols, **protocol_config(args),
               "exec": dataclasses.asdict(ExecConfig()), "checkpoint": os.environ.get("VIDBOT_CHECKPOINT"),
               "argv": sys.argv[1:] if argv is None else list(argv), "git": git_state()}

@@ -13,6 +13,7 @@
 #   WARM_COMPILE (1)   while the build runs, compile each training step once (on the first committed shard) into
 #       the persistent compilation cache, so that the real runs start stepping at once (a GPU compile of the
 #       goal predictor took 128 s otherwise); the warm-up runs go to $OUT_ROOT/warm/
+#   VRB (1) VRB_STEPS (2000)   also train the VRB baseline's direction network (issue 8) -> $OUT_ROOT/vrb/release
 #   SMALL=1   tiny models (a CPU dry run of the whole script)
 # The three trainings run concurrently on the one GPU (each takes a share of its memory: the goal predictor at
 # 256x448 needs about 0.65 GB of activations per sample, so its batch is 32).
@@ -33,6 +34,8 @@ TRAIN_BUDGET=${TRAIN_BUDGET:-150}
 GOAL_HW=${GOAL_HW:-}
 CONTACT_HW=${CONTACT_HW:-}
 WARM_COMPILE=${WARM_COMPILE:-1}
+VRB=${VRB:-1}
+VRB_STEPS=${VRB_STEPS:-2000}
 DATA=${DATA:-$OUT_ROOT/dataset}
 SMALL_FLAG=""
 if [ "${SMALL:-0}" = "1" ]; then SMALL_FLAG="--small"; fi
@@ -54,7 +57,12 @@ train_all() {  # out-root budget: the three trainings concurrently on the one GP
   train goal "$GOAL_STEPS" "$COARSE_BATCH" 0.42 "$1/goal" "$2" "$GOAL_HW" > "$1/goal.log" 2>&1 & p1=$!
   train contact "$CONTACT_STEPS" "$COARSE_BATCH" 0.30 "$1/contact" "$2" "$CONTACT_HW" > "$1/contact.log" 2>&1 & p2=$!
   train fine "$FINE_STEPS" "$FINE_BATCH" 0.22 "$1/fine" "$2" "" > "$1/fine.log" 2>&1 & p3=$!
+  local p4=""
+  if [ "$VRB" = "1" ]; then
+    train vrb "$VRB_STEPS" "$COARSE_BATCH" 0.04 "$1/vrb" "$2" "" > "$1/vrb.log" 2>&1 & p4=$!
+  fi
   local rc=0
+  if [ -n "$p4" ]; then wait $p4 || rc=1; fi
   wait $p1 || rc=1
   wait $p2 || rc=1
   wait $p3 || rc=1

@@ -187,3 +187,13 @@ def test_extended_mjx_matches_cpu():
     cpu = run_trials(tr, backend="cpu")
     mjx = run_chunked(tr, backend="mjx", chunk=3)
     assert [r["success"] for r in cpu] == [r["success"] for r in mjx] == [True] * 8
+
+
+def test_paper_table1_rows_average_to_their_means():
+    from envs.protocol import PAPER_TABLE1_TASKS, POLICY_PAPER_ROW
+
+    for row, vals in PAPER_TABLE1_TASKS.items():
+        tasks = [v for k, v in vals.items() if k != "mean"]
+        assert abs(np.mean(tasks) - vals["mean"]) < 0.1, row
+    assert set(POLICY_PAPER_ROW.values()) == set(PAPER_TABLE1_TASKS)
+    assert "T10" not in PAPER_TABLE1_TASKS["GAPartNet"]  # the paper leaves T10-T13 empty for it

@@ -1,0 +1,162 @@
+"""``vidbot train vrb``: the VRB direction network on a dataset built by ``vidbot build-dataset``, and its release.
+
+Samples: the masked object crop of the first frame (the contact predictor's window), the instruction embedding
+and the label direction (the hand's post-contact motion projected into the first frame,
+:func:`vidbot_jax.baselines.vrb.label_direction`). The same loop, checkpoints and outputs as the other models
+(:mod:`vidbot_jax.train.loop`). The release is one float16 safetensors file plus ``vrb.json`` (config, the
+median label displacement used as the line length, provenance).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vidbot_jax import coarse
+from vidbot_jax.baselines import vrb
+from vidbot_jax.train.loop import fit, jsonable, train_config
+
+RELEASE_FILE = "vrb-direction.safetensors"
+RELEASE_META = "vrb.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class VrbTask:
+    """The training task (``init_params`` / ``loss`` protocol of the shared loop; hashable)."""
+
+    cfg: vrb.VrbConfig = vrb.VrbConfig()
+    kind: str = "vrb"
+
+    def init_params(self, key: jax.Array) -> dict:
+        return vrb.init_params(self.cfg, key)
+
+    def loss(self, params: dict, batch: dict, rng: jax.Array | None) -> tuple[jax.Array, dict]:
+        return vrb.direction_loss(params, batch["crop"], batch["text"], batch["direction"], batch["valid"],
+                                  self.cfg)
+
+
+class VrbSamples:
+    """Host arrays of N samples: crop (N, S, S, 3), text (N, 384), direction (N, 2), valid (N,)."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], line_length_m: float) -> None:
+        self.arrays = arrays
+        self.line_length_m = line_length_m
+
+    def __len__(self) -> int:
+        return int(self.arrays["crop"].shape[0])
+
+    def batch(self, indices: np.ndarray) -> dict:
+        return {k: v[indices] for k, v in self.arrays.items()}
+
+
+@partial(jax.jit, static_argnames=("cfg",))
+def _features(rgb, depth, K, mask, bbox, traj, *, cfg: vrb.VrbConfig):
+    def one(im, d, k, m, box, tr):
+        obs = coarse.Observation(rgb=im, depth=d, K=k, mask=m, bbox=box, text=jnp.zeros((1,)))
+        direction, valid = vrb.label_direction(tr, k, cfg)
+        return vrb.crop_input(obs, cfg), direction, valid
+
+    return jax.vmap(one)(rgb, depth, K, mask, bbox, traj)
+
+
+def samples_from_dataset(data: str | Path, cfg: vrb.VrbConfig, text_encoder=None, chunk: int = 64) -> VrbSamples:
+    """A built dataset -> :class:`VrbSamples` (features in jitted fixed-size chunks)."""
+    from vidbot_jax.data.loader import AffordanceDataset
+
+    ds = AffordanceDataset(str(data))
+    if len(ds) == 0:
+        raise ValueError(f"{data}: no samples to train on")
+    if text_encoder is None:
+        from vidbot_jax.text import get_text_encoder
+
+        text_encoder = get_text_encoder()
+    out: dict[str, list] = {k: [] for k in ("crop", "text", "direction", "valid")}
+    trajs = []
+    for start in range(0, len(ds), chunk):
+        items = [ds[i] for i in range(start, min(start + chunk, len(ds)))]
+        padded = items + items[:1] * (chunk - len(items))
+
+        def stack(key, dtype, rows=padded):
+            return np.stack([np.asarray(it[key], dtype) for it in rows])
+
+        crop, direction, valid = _features(stack("rgb", np.uint8), stack("depth", np.float32),
+                                           stack("K", np.float32), stack("object_mask", bool),
+                                           stack("object_box", np.float32), stack("trajectory", np.float32),
+                                           cfg=cfg)
+        n = len(items)
+        out["crop"].append(np.asarray(crop[:n], np.float32))
+        out["direction"].append(np.asarray(direction[:n], np.float32))
+        out["valid"].append(np.asarray(valid[:n], bool))
+        out["text"].append(np.asarray(text_encoder([it["instruction"] for it in items]), np.float32))
+        trajs.append(stack("trajectory", np.float32, items))
+    arrays = {k: np.concatenate(v) for k, v in out.items()}
+    return VrbSamples(arrays, vrb.median_line_length(np.concatenate(trajs)))
+
+
+def small_config() -> vrb.VrbConfig:
+    """A tiny direction network for tests and CPU smoke runs."""
+    return vrb.VrbConfig(crop_size=32, channels=(8, 16, 16), text_dim=16, hidden=(16,))
+
+
+def train_vrb_main(*, out_dir: str | Path, data: str, steps: int = 2000, batch_size: int = 64, seed: int = 0,
+                   learning_rate: float = 3e-4, warmup_steps: int = 100, log_every: int = 50,
+                   checkpoint_every: int = 1000, small: bool = False, time_budget_s: float | None = None,
+                   text_encoder=None, progress: bool = True, **_unused) -> dict[str, Any]:
+    """Trains the VRB direction network; writes the run folder and ``release/`` (see the module docstring)."""
+    cfg = small_config() if small else vrb.VrbConfig()
+    ds = samples_from_dataset(data, cfg, text_encoder)
+    task = VrbTask(cfg)
+    tcfg = train_config(steps=steps, batch_size=batch_size, seed=seed, learning_rate=learning_rate,
+                        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
+    config = {"task": jsonable(task), "train": jsonable(tcfg), "data": str(data), "num_samples": len(ds),
+              "valid_directions": int(ds.arrays["valid"].sum()), "line_length_m": ds.line_length_m}
+    result = fit(task, ds, tcfg, Path(out_dir), config, time_budget_s=time_budget_s, progress=progress)
+    state = result.pop("state")
+    save_release(Path(out_dir) / "release", jax.device_get(state.ema_params), cfg, ds.line_length_m,
+                 {"data": str(data), "steps": int(state.step), "num_samples": len(ds)})
+    return {"kind": "vrb", **result, "line_length_m": ds.line_length_m}
+
+
+def save_release(directory: str | Path, params: dict, cfg: vrb.VrbConfig, line_length_m: float,
+                 provenance: dict) -> Path:
+    """float16 safetensors + vrb.json."""
+    from safetensors.numpy import save_file
+
+    from vidbot_jax.pretrained import flatten_params
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    flat = {k: np.asarray(v, np.float16) for k, v in flatten_params(params).items()}
+    save_file(flat, str(d / RELEASE_FILE))
+    meta = {"config": jsonable(cfg), "line_length_m": float(line_length_m), "provenance": provenance}
+    (d / RELEASE_META).write_text(json.dumps(meta, indent=1))
+    return d
+
+
+def load_release(directory: str | Path) -> tuple[vrb.VrbConfig, dict, float]:
+    """-> (config, float32 params, line length in metres); ``FileNotFoundError`` naming what is missing."""
+    from safetensors.numpy import load_file
+
+    from vidbot_jax.pretrained import unflatten_params
+
+    d = Path(directory)
+    for f in (RELEASE_META, RELEASE_FILE):
+        if not (d / f).is_file():
+            raise FileNotFoundError(f"{d / f} is missing: train the VRB baseline with `vidbot train vrb --data "
+                                    "DATASET --out-dir RUN` and copy RUN/release here")
+    meta = json.loads((d / RELEASE_META).read_text())
+    c = dict(meta["config"])
+    cfg = vrb.VrbConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in c.items()})
+    params = jax.tree.map(lambda a: np.asarray(a, np.float32), unflatten_params(load_file(str(d / RELEASE_FILE))))
+    want = jax.eval_shape(lambda: vrb.init_params(cfg, jax.random.key(0)))
+    got = jax.tree.map(lambda a: a.shape, params)
+    if jax.tree.map(lambda a: a.shape, want) != got:
+        raise ValueError(f"{d}: parameter shapes do not match its vrb.json config")
+    return cfg, params, float(meta["line_length_m"])
