@@ -5,7 +5,12 @@
   DirectionNet`, ``assets/baselines/vrb``), lifted to 3D by RAM's normal clusters and executed as a straight line
   (:mod:`vidbot_jax.baselines.vrb`). The approach is the inward surface normal at the contact, as for our model.
 
-Checkpoints: ``$VIDBOT_BASELINES`` or ``assets/baselines/<name>``.
+- ``gapartnet``: a part-pose estimator (joint type, axis, hinge pivot) trained with simulator labels on training
+  instances (:mod:`vidbot_jax.baselines.gapartnet`, ``assets/baselines/gapartnet``) driving GAPartNet's heuristic
+  motions (slide along the axis, rotate about it) from the standardised contact. Articulated tasks only.
+
+Both use our model's contact (the paper's contact standardisation) and the inward surface normal there as the
+approach. Checkpoints: ``$VIDBOT_BASELINES`` or ``assets/baselines/<name>``.
 """
 
 from __future__ import annotations
@@ -47,40 +52,74 @@ def load_vrb(path: str | None = None):
         return _CACHE[d]
 
 
-def vrb_affordances(observations, key, rows_per_observation: int = 1) -> Affordance:
-    """VRB for observations sharing an instruction: each observation gets ``rows_per_observation`` rows (row r
-    of the flat batch draws its contact and normal samples with ``fold_in(key, r)``) -> camera-frame rows."""
+def load_gapartnet(path: str | None = None):
+    """-> (GAPartNetConfig, params, travels), cached per folder."""
+    from vidbot_jax.baselines.gapartnet_train import load_release
+
+    d = str(path or baselines_dir() / "gapartnet")
+    with _LOCK:
+        if ("gapartnet", d) not in _CACHE:
+            cfg, params, travel = load_release(d)
+            _CACHE[("gapartnet", d)] = (cfg, jax.device_put(params), travel)
+        return _CACHE[("gapartnet", d)]
+
+
+def standard_contacts(observations, key, rows_per_observation: int):
+    """Our model's contacts (the paper's standardisation) for each row -> (batch, contact (B, 3), normal (B, 3))."""
     from vidbot_jax import coarse
-    from vidbot_jax.baselines import vrb
     from vidbot_jax.guidance import _estimate_contact_normal
 
     cfg, params, _ = load_model(None)
-    vcfg, vparams, length = load_vrb()
     rows = [model_observation(o, cfg.goal) for o in observations for _ in range(rows_per_observation)]
     batch = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *rows)
-    k_coarse, k_plan = jax.random.split(key)
-    pred = coarse.predict_coarse(params.goal, params.contact, batch, k_coarse, goal_cfg=cfg.goal,
+    pred = coarse.predict_coarse(params.goal, params.contact, batch, key, goal_cfg=cfg.goal,
                                  contact_cfg=cfg.contact, readout=cfg.readout)
-    contact = pred.contact.best
-    plan = vrb.plan(vparams, batch, contact, k_plan, np.float32(length), vcfg)
     normal = jax.vmap(lambda d, K, c, v: _estimate_contact_normal(d, K, c, v, cfg.normal_window)[0])(
         batch.depth, batch.K, pred.contact.points, pred.contact.depth_found)
-    return Affordance(contact=np.asarray(contact, np.float32), approach=-np.asarray(normal, np.float32),
-                      trajectory=np.asarray(plan["trajectory"], np.float32))
+    return batch, np.asarray(pred.contact.best, np.float32), np.asarray(normal, np.float32)
 
 
-def _vrb_policy(observation, task, key, trials: int = 1, top_k: int = 1) -> Affordance:
-    del task, top_k  # one straight line per draw
-    return vrb_affordances([observation], key, trials)
+def gapartnet_affordances(observations, key, rows_per_observation: int = 1) -> Affordance:
+    """GAPartNet for observations sharing an instruction (rows as in :func:`vrb_affordances`)."""
+    from vidbot_jax.baselines import gapartnet
+
+    opening = gapartnet.is_opening(observations[0].instruction)
+    gcfg, gparams, travel = load_gapartnet()
+    k_coarse, _ = jax.random.split(key)
+    batch, contact, normal = standard_contacts(observations, k_coarse, rows_per_observation)
+    b = contact.shape[0]
+    plan = gapartnet.plan(gparams, batch, contact, normal, np.full((b,), opening), np.float32(travel["slide"]),
+                          np.float32(travel["hinge"]), gcfg)
+    return Affordance(contact=contact, approach=-normal, trajectory=np.asarray(plan["trajectory"], np.float32))
 
 
-def _vrb_many(observations, task, key, top_k: int = 1) -> list[Affordance]:
-    del task
-    flat = vrb_affordances(observations, key, top_k)
-    return [Affordance(*(getattr(flat, f)[j * top_k:(j + 1) * top_k] for f in ("contact", "approach", "trajectory")))
-            for j in range(len(observations))]
+def vrb_affordances(observations, key, rows_per_observation: int = 1) -> Affordance:
+    """VRB for observations sharing an instruction: each observation gets ``rows_per_observation`` rows (row r
+    of the flat batch draws its contact and normal samples with ``fold_in(key, r)``) -> camera-frame rows."""
+    from vidbot_jax.baselines import vrb
+
+    vcfg, vparams, length = load_vrb()
+    k_coarse, k_plan = jax.random.split(key)
+    batch, contact, normal = standard_contacts(observations, k_coarse, rows_per_observation)
+    plan = vrb.plan(vparams, batch, contact, k_plan, np.float32(length), vcfg)
+    return Affordance(contact=contact, approach=-normal, trajectory=np.asarray(plan["trajectory"], np.float32))
 
 
-_vrb_policy.batched_trials = True
-_vrb_policy.many = _vrb_many
-register_policy("vrb")(_vrb_policy)
+def _make_policy(affordances):
+    def policy(observation, task, key, trials: int = 1, top_k: int = 1) -> Affordance:
+        del task, top_k  # one trajectory per draw
+        return affordances([observation], key, trials)
+
+    def many(observations, task, key, top_k: int = 1) -> list[Affordance]:
+        del task
+        flat = affordances(observations, key, top_k)
+        return [Affordance(*(getattr(flat, f)[j * top_k:(j + 1) * top_k]
+                             for f in ("contact", "approach", "trajectory"))) for j in range(len(observations))]
+
+    policy.batched_trials = True
+    policy.many = many
+    return policy
+
+
+register_policy("vrb")(_make_policy(vrb_affordances))
+register_policy("gapartnet")(_make_policy(gapartnet_affordances))

@@ -3,14 +3,13 @@
 Samples: the masked object crop of the first frame (the contact predictor's window), the instruction embedding
 and the label direction (the hand's post-contact motion projected into the first frame,
 :func:`vidbot_jax.baselines.vrb.label_direction`). The same loop, checkpoints and outputs as the other models
-(:mod:`vidbot_jax.train.loop`). The release is one float16 safetensors file plus ``vrb.json`` (config, the
+(:mod:`vidbot_jax.train.loop`). The release is ``vrb.safetensors`` (float16) plus ``vrb.json`` (config, the
 median label displacement used as the line length, provenance).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -20,11 +19,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from vidbot_jax import coarse
-from vidbot_jax.baselines import vrb
+from vidbot_jax.baselines import release, vrb
 from vidbot_jax.train.loop import fit, jsonable, train_config
 
-RELEASE_FILE = "vrb-direction.safetensors"
-RELEASE_META = "vrb.json"
+RELEASE_NAME = "vrb"  # vrb.safetensors + vrb.json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,37 +124,14 @@ def train_vrb_main(*, out_dir: str | Path, data: str, steps: int = 2000, batch_s
 
 def save_release(directory: str | Path, params: dict, cfg: vrb.VrbConfig, line_length_m: float,
                  provenance: dict) -> Path:
-    """float16 safetensors + vrb.json."""
-    from safetensors.numpy import save_file
-
-    from vidbot_jax.pretrained import flatten_params
-
-    d = Path(directory)
-    d.mkdir(parents=True, exist_ok=True)
-    flat = {k: np.asarray(v, np.float16) for k, v in flatten_params(params).items()}
-    save_file(flat, str(d / RELEASE_FILE))
-    meta = {"config": jsonable(cfg), "line_length_m": float(line_length_m), "provenance": provenance}
-    (d / RELEASE_META).write_text(json.dumps(meta, indent=1))
-    return d
+    """float16 safetensors + vrb.json (:mod:`vidbot_jax.baselines.release`)."""
+    return release.save_release(directory, RELEASE_NAME, params, cfg,
+                                {"line_length_m": float(line_length_m), "provenance": provenance})
 
 
 def load_release(directory: str | Path) -> tuple[vrb.VrbConfig, dict, float]:
     """-> (config, float32 params, line length in metres); ``FileNotFoundError`` naming what is missing."""
-    from safetensors.numpy import load_file
-
-    from vidbot_jax.pretrained import unflatten_params
-
-    d = Path(directory)
-    for f in (RELEASE_META, RELEASE_FILE):
-        if not (d / f).is_file():
-            raise FileNotFoundError(f"{d / f} is missing: train the VRB baseline with `vidbot train vrb --data "
-                                    "DATASET --out-dir RUN` and copy RUN/release here")
-    meta = json.loads((d / RELEASE_META).read_text())
-    c = dict(meta["config"])
-    cfg = vrb.VrbConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in c.items()})
-    params = jax.tree.map(lambda a: np.asarray(a, np.float32), unflatten_params(load_file(str(d / RELEASE_FILE))))
-    want = jax.eval_shape(lambda: vrb.init_params(cfg, jax.random.key(0)))
-    got = jax.tree.map(lambda a: a.shape, params)
-    if jax.tree.map(lambda a: a.shape, want) != got:
-        raise ValueError(f"{d}: parameter shapes do not match its vrb.json config")
+    cfg, params, meta = release.load_release(
+        directory, RELEASE_NAME, vrb.VrbConfig, vrb.init_params,
+        "train the VRB baseline with `vidbot train vrb --data DATASET --out-dir RUN` and copy RUN/release here")
     return cfg, params, float(meta["line_length_m"])
