@@ -9,7 +9,10 @@
   instances (:mod:`vidbot_jax.baselines.gapartnet`, ``assets/baselines/gapartnet``) driving GAPartNet's heuristic
   motions (slide along the axis, rotate about it) from the standardised contact. Articulated tasks only.
 
-Both use our model's contact (the paper's contact standardisation) and the inward surface normal there as the
+- ``octo``: a transformer policy regressing the trajectory from the observation and instruction, no coarse stage
+  and no guidance (:mod:`vidbot_jax.baselines.octo`, ``assets/baselines/octo``).
+
+All use our model's contact (the paper's contact standardisation) and the inward surface normal there as the
 approach. Checkpoints: ``$VIDBOT_BASELINES`` or ``assets/baselines/<name>``.
 """
 
@@ -93,6 +96,28 @@ def gapartnet_affordances(observations, key, rows_per_observation: int = 1) -> A
     return Affordance(contact=contact, approach=-normal, trajectory=np.asarray(plan["trajectory"], np.float32))
 
 
+def load_octo(path: str | None = None):
+    from vidbot_jax.baselines.octo_train import load_release
+
+    d = str(path or baselines_dir() / "octo")
+    with _LOCK:
+        if ("octo", d) not in _CACHE:
+            cfg, params = load_release(d)
+            _CACHE[("octo", d)] = (cfg, jax.device_put(params))
+        return _CACHE[("octo", d)]
+
+
+def octo_affordances(observations, key, rows_per_observation: int = 1) -> Affordance:
+    """Octo-style regression for observations sharing an instruction (rows as in :func:`vrb_affordances`)."""
+    from vidbot_jax.baselines import octo
+
+    ocfg, oparams = load_octo()
+    k_coarse, _ = jax.random.split(key)
+    batch, contact, normal = standard_contacts(observations, k_coarse, rows_per_observation)
+    traj = octo.plan(oparams, batch, contact, ocfg)
+    return Affordance(contact=contact, approach=-normal, trajectory=np.asarray(traj, np.float32))
+
+
 def vrb_affordances(observations, key, rows_per_observation: int = 1) -> Affordance:
     """VRB for observations sharing an instruction: each observation gets ``rows_per_observation`` rows (row r
     of the flat batch draws its contact and normal samples with ``fold_in(key, r)``) -> camera-frame rows."""
@@ -123,3 +148,4 @@ def _make_policy(affordances):
 
 register_policy("vrb")(_make_policy(vrb_affordances))
 register_policy("gapartnet")(_make_policy(gapartnet_affordances))
+register_policy("octo")(_make_policy(octo_affordances))

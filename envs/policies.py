@@ -24,7 +24,7 @@ import numpy as np
 from envs.executor import H_DEFAULT, Affordance
 
 PolicyFn = Callable[..., Affordance]
-BASELINE_NAMES = ("vrb", "gapartnet")  # registered by envs.baselines on first use
+BASELINE_NAMES = ("vrb", "gapartnet", "octo")  # registered by envs.baselines on first use
 POLICIES: dict[str, PolicyFn] = {}
 
 

@@ -5,7 +5,7 @@
 #   OUT=/some/dir bash experiments/device_eval.sh
 #
 # Knobs: STEPS (the steps to run, in order; default all), CHECKPOINT (release folder; default the shipped one),
-# DEADLINE (epoch s), EXT_VIEWS (20) EXT_INSTANCES (5) EXT_TRAJ (5), ABL_VIEWS (10) ABL_INSTANCES (2), LIMIT_* (seconds).
+# PAPER_VIEWS (0,1,2), DEADLINE (epoch s), EXT_VIEWS (20) EXT_INSTANCES (5) EXT_TRAJ (5), ABL_VIEWS (10) ABL_INSTANCES (2), LIMIT_* (seconds).
 set -uo pipefail
 OUT=${OUT:-results/device_eval}
 PYTHON=${PYTHON:-python}
@@ -38,7 +38,7 @@ if [ -n "${CHECKPOINT:-}" ]; then CKPT_FLAG="--checkpoint $CHECKPOINT"; fi
 for s in $STEPS; do
   case $s in
     table1_paper) step table1_paper "${LIMIT_TABLE1:-150}" $PYTHON experiments/benchmark.py --policy vidbot \
-      --protocol paper --out-dir "$OUT/table1_paper" $CKPT_FLAG ;;
+      --protocol paper --views "${PAPER_VIEWS:-0,1,2}" --out-dir "$OUT/table1_paper" $CKPT_FLAG ;;
     table2_paper) step table2_paper "${LIMIT_TABLE2:-170}" $PYTHON experiments/ablation.py --protocol paper \
       --out-dir "$OUT/table2_paper" $CKPT_FLAG ;;
     table1_extended) step table1_extended "${LIMIT_TABLE1_EXT:-150}" $PYTHON experiments/benchmark.py \

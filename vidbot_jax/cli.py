@@ -153,8 +153,8 @@ def eval_(
 @app.command()
 def train(
     model: str = typer.Argument(..., help="goal | contact (the coarse predictors) | fine (trajectory diffusion) | "
-                                          "vrb | gapartnet (the baselines' networks; gapartnet simulates its own "
-                                          "labels)."),
+                                          "vrb | gapartnet | octo (the baselines' networks; gapartnet "
+                                          "simulates its own labels)."),
     out_dir: str = typer.Option(..., help="Run folder: checkpoints/, log.jsonl, losses.png, params_ema/."),
     data: str = typer.Option(None, help="A dataset folder from `vidbot build-dataset` (or, for goal/contact, an "
                                         ".npz in the vidbot_jax/train/batches.py layout)."),
@@ -177,8 +177,8 @@ def train(
     if size not in ("default", "compact"):
         console.print(f"[red]error:[/red] size must be 'default' or 'compact'; got {size!r}")
         raise typer.Exit(2)
-    if model not in ("goal", "contact", "fine", "vrb", "gapartnet"):
-        console.print(f"[red]error:[/red] model must be goal, contact, fine, vrb or gapartnet; got {model!r}")
+    if model not in ("goal", "contact", "fine", "vrb", "gapartnet", "octo"):
+        console.print(f"[red]error:[/red] model must be goal, contact, fine, vrb, gapartnet or octo; got {model!r}")
         raise typer.Exit(2)
     common = dict(out_dir=out_dir, data=data, steps=steps, batch_size=batch_size, seed=seed,
                   learning_rate=learning_rate, warmup_steps=warmup_steps, log_every=log_every,
@@ -196,6 +196,12 @@ def train(
             if data is None:
                 raise ValueError("the VRB baseline trains on a dataset folder: give --data")
             summary = train_vrb_main(**common)
+        elif model == "octo":
+            from vidbot_jax.baselines.octo_train import train_octo_main
+
+            if data is None:
+                raise ValueError("the Octo baseline trains on a dataset folder: give --data")
+            summary = train_octo_main(**common)
         elif model == "gapartnet":
             from vidbot_jax.baselines.gapartnet_train import train_gapartnet_main
 
