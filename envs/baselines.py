@@ -27,6 +27,7 @@ import numpy as np
 
 from envs.executor import Affordance
 from envs.learned import load_model, model_observation
+from envs.part_labels import ARTICULATED_TASKS
 from envs.policies import register_policy
 
 BASELINES_ENV = "VIDBOT_BASELINES"
@@ -147,5 +148,7 @@ def _make_policy(affordances):
 
 
 register_policy("vrb")(_make_policy(vrb_affordances))
-register_policy("gapartnet")(_make_policy(gapartnet_affordances))
+_gapartnet = _make_policy(gapartnet_affordances)
+_gapartnet.supported_tasks = ARTICULATED_TASKS  # the paper leaves T10-T13 empty for GAPartNet
+register_policy("gapartnet")(_gapartnet)
 register_policy("octo")(_make_policy(octo_affordances))

@@ -113,6 +113,15 @@ def main(argv=None) -> dict:
     from envs.tasks import parse_tasks
 
     protocols = parse_protocols(args.protocol)
+    from envs.policies import get_policy
+
+    supported = getattr(get_policy(args.policy), "supported_tasks", None)
+    if supported is not None:  # e.g. gapartnet: articulated tasks only (the paper leaves T10-T13 empty)
+        asked = [s.task_id for s in parse_tasks(args.tasks)]
+        if args.tasks == "all":
+            args.tasks = ",".join(supported)
+        elif set(asked) - set(supported):
+            raise SystemExit(f"policy {args.policy} supports only {', '.join(supported)}; got {args.tasks}")
     t0 = time.time()
     trials, t_collect = collect_all([args.policy], protocols, args)
     t1 = time.time()
