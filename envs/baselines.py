@@ -44,28 +44,32 @@ def baselines_dir() -> Path:
     return default_release_dir().parent / "baselines"
 
 
-def load_vrb(path: str | None = None):
-    """-> (VrbConfig, params, line length m), cached per folder."""
-    from vidbot_jax.baselines.vrb_train import load_release
+def _load(name: str, path: str | None):
+    """A baseline's release (``vidbot_jax.baselines.<name>_train.load_release``), cached per folder, parameters
+    on the device."""
+    import importlib
 
-    d = str(path or baselines_dir() / "vrb")
+    d = str(path or baselines_dir() / name)
     with _LOCK:
-        if d not in _CACHE:
-            cfg, params, length = load_release(d)
-            _CACHE[d] = (cfg, jax.device_put(params), length)
-        return _CACHE[d]
+        if (name, d) not in _CACHE:
+            cfg, params, *extra = importlib.import_module(f"vidbot_jax.baselines.{name}_train").load_release(d)
+            _CACHE[(name, d)] = (cfg, jax.device_put(params), *extra)
+        return _CACHE[(name, d)]
+
+
+def load_vrb(path: str | None = None):
+    """-> (VrbConfig, params, line length m)."""
+    return _load("vrb", path)
 
 
 def load_gapartnet(path: str | None = None):
-    """-> (GAPartNetConfig, params, travels), cached per folder."""
-    from vidbot_jax.baselines.gapartnet_train import load_release
+    """-> (GAPartNetConfig, params, {"hinge": rad, "slide": m} travels)."""
+    return _load("gapartnet", path)
 
-    d = str(path or baselines_dir() / "gapartnet")
-    with _LOCK:
-        if ("gapartnet", d) not in _CACHE:
-            cfg, params, travel = load_release(d)
-            _CACHE[("gapartnet", d)] = (cfg, jax.device_put(params), travel)
-        return _CACHE[("gapartnet", d)]
+
+def load_octo(path: str | None = None):
+    """-> (OctoConfig, params)."""
+    return _load("octo", path)
 
 
 def standard_contacts(observations, key, rows_per_observation: int):
@@ -95,17 +99,6 @@ def gapartnet_affordances(observations, key, rows_per_observation: int = 1) -> A
     plan = gapartnet.plan(gparams, batch, contact, normal, np.full((b,), opening), np.float32(travel["slide"]),
                           np.float32(travel["hinge"]), gcfg)
     return Affordance(contact=contact, approach=-normal, trajectory=np.asarray(plan["trajectory"], np.float32))
-
-
-def load_octo(path: str | None = None):
-    from vidbot_jax.baselines.octo_train import load_release
-
-    d = str(path or baselines_dir() / "octo")
-    with _LOCK:
-        if ("octo", d) not in _CACHE:
-            cfg, params = load_release(d)
-            _CACHE[("octo", d)] = (cfg, jax.device_put(params))
-        return _CACHE[("octo", d)]
 
 
 def octo_affordances(observations, key, rows_per_observation: int = 1) -> Affordance:
