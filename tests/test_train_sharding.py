@@ -9,6 +9,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 SCRIPT = textwrap.dedent("""
     import json
     import jax
@@ -68,3 +70,49 @@ def test_two_device_data_parallel_step_matches_one_device():
             assert abs(a[k] - b[k]) <= 1e-4 * max(1.0, abs(a[k])), (k, a[k], b[k])
     assert out["param_diff_p99"] < 1e-6
     assert out["param_diff_max"] < 2e-3
+
+
+_TWO_PROCESS_SCRIPT = """
+import sys
+import numpy as np
+import jax
+import jax.numpy as jnp
+from vidbot_jax.train.sharding import initialize_distributed, data_mesh, shard_batch, replicated
+initialize_distributed(sys.argv[1], 2, int(sys.argv[2]))
+mesh = data_mesh()
+x = np.arange(8, dtype=np.float32).reshape(4, 2)
+b = shard_batch({"x": x}, mesh)
+s = jax.jit(lambda t: jnp.sum(t["x"] * jnp.arange(4.0)[:, None]), out_shardings=replicated(mesh))(b)
+print("RESULT", jax.process_index(), jax.device_count(), float(s))
+"""
+
+
+def test_two_processes_share_one_global_batch(tmp_path):
+    """jax.distributed with 2 CPU processes: each feeds its rows of the same global batch; a jitted reduction over
+    the batch sees all rows in order (62 = sum_i i * row_i)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    script = tmp_path / "two.py"
+    script.write_text(_TWO_PROCESS_SCRIPT)
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS="")
+    procs = [subprocess.Popen([sys.executable, str(script), f"localhost:{port}", str(i)], stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True, env=env) for i in range(2)]
+    outs = [p.communicate(timeout=120)[0] for p in procs]
+    for i, out in enumerate(outs):
+        line = [ln for ln in out.splitlines() if ln.startswith("RESULT")]
+        assert line and line[0].split()[1:] == [str(i), "2", "62.0"], out[-2000:]
+
+
+def test_partial_multihost_flags_are_rejected():
+    from vidbot_jax.train.sharding import initialize_distributed
+
+    assert initialize_distributed(None, None, None) is False
+    with pytest.raises(ValueError, match="together"):
+        initialize_distributed("localhost:1234", 2, None)
+    with pytest.raises(ValueError, match="process_id"):
+        initialize_distributed("localhost:1234", 2, 2)
+    with pytest.raises(ValueError, match="HOST:PORT"):
+        initialize_distributed("localhost", 2, 0)

@@ -172,8 +172,21 @@ def train(
     size: str = typer.Option("default", help="default (the shipped sizes) | compact (CPU-scale models)."),
     image_hw: str = typer.Option("256x448", help="Synthetic image size HxW (with --synthetic)."),
     resize_hw: str = typer.Option(None, help="goal/contact: resize the dataset's images to HxW (CPU-scale runs)."),
+    coordinator: str = typer.Option(None, help="Multi-host: HOST:PORT of process 0 (jax.distributed)."),
+    num_processes: int = typer.Option(None, help="Multi-host: number of processes (one per host)."),
+    process_id: int = typer.Option(None, help="Multi-host: this process's index 0..N-1."),
 ) -> None:
-    """Train a model with a jitted, data-parallel step; re-running the same command resumes exactly."""
+    """Train a model with a jitted, data-parallel step; re-running the same command resumes exactly.
+
+    Multi-host: run the same command on every host with --coordinator/--num-processes/--process-id; the global
+    batch (--batch-size) is split over all processes' devices."""
+    from vidbot_jax.train.sharding import initialize_distributed
+
+    try:
+        initialize_distributed(coordinator, num_processes, process_id)
+    except ValueError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from e
     if size not in ("default", "compact"):
         console.print(f"[red]error:[/red] size must be 'default' or 'compact'; got {size!r}")
         raise typer.Exit(2)
