@@ -109,3 +109,23 @@ def test_vrb_trains_on_a_dataset_and_round_trips_its_release(tmp_path, tiny_data
     assert cfg == vrb_train.small_config() and 0.0 < length < 2.0
     with pytest.raises(FileNotFoundError, match="vrb.json"):
         vrb_train.load_release(tmp_path)
+
+
+@pytest.mark.slow  # loads the shipped checkpoints and compiles the full-size contact predictor (~1 min on CPU)
+def test_registered_baseline_policies_answer_trials_and_groups(rendered):
+    """``vidbot eval --policy vrb|gapartnet|octo``: the shipped checkpoints load; one call answers all trials of a
+    view (per-trial draws) and ``many`` answers several views."""
+    import jax
+
+    from envs.policies import get_policy
+
+    inst, obs, _ = rendered["T06"]
+    for name in ("vrb", "gapartnet", "octo"):
+        pol = get_policy(name)
+        aff = pol(obs, inst, jax.random.key(0), trials=2)
+        assert aff.contact.shape == (2, 3) and aff.trajectory.shape == (2, 80, 3)
+        np.testing.assert_allclose(aff.trajectory[:, 0], aff.contact, atol=1e-5)  # every trajectory starts there
+        assert np.all(np.isfinite(aff.trajectory))
+    outs = get_policy("octo").many([obs, obs], inst, jax.random.key(1), top_k=3)
+    assert len(outs) == 2 and outs[0].trajectory.shape == (3, 80, 3)
+    assert get_policy("gapartnet").supported_tasks[-1] == "T09"

@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 
 from vidbot_jax import coarse
 from vidbot_jax.baselines import gapartnet, release
+from vidbot_jax.baselines.samples import ArraySamples
 from vidbot_jax.train.loop import fit, jsonable, train_config
 
 RELEASE_NAME = "gapartnet"
@@ -37,17 +38,12 @@ class GAPartNetTask:
         return gapartnet.loss_fn(params, batch, self.cfg)
 
 
-class PartSamples:
-    """Host arrays: x (N, S, S, 6), joint_type (N,), axis (N, 3), pivot_offset (N, 3); travel per type."""
+class PartSamples(ArraySamples):
+    """x (N, S, S, 6), joint_type (N,), axis (N, 3), pivot_offset (N, 3); median travel per joint type."""
 
     def __init__(self, arrays: dict[str, np.ndarray], travel: dict[str, float]) -> None:
-        self.arrays, self.travel = arrays, travel
-
-    def __len__(self) -> int:
-        return int(self.arrays["x"].shape[0])
-
-    def batch(self, indices: np.ndarray) -> dict:
-        return {k: v[indices] for k, v in self.arrays.items()}
+        super().__init__(arrays)
+        self.travel = travel
 
 
 @partial(jax.jit, static_argnames=("cfg",))

@@ -62,7 +62,8 @@ class OctoPolicy(nn.Module):
                                    (b, 1, c.token_dim))
         y = TransformerEncoder(c.num_layers, c.num_heads, name="transformer")(
             jnp.concatenate([readout, lang, tok], axis=1))
-        return MLP((128,), c.waypoints * 3, name="head")(y[:, 0]).reshape(b, c.waypoints, 3)
+        disp = MLP((128,), c.waypoints * 3, name="head")(y[:, 0]).reshape(b, c.waypoints, 3)
+        return disp.at[:, 0].set(0.0)  # the trajectory starts at the contact by construction
 
 
 def net_input(obs: coarse.Observation, contact: Array, cfg: OctoConfig) -> Array:

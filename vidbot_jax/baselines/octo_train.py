@@ -14,10 +14,10 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from vidbot_jax import coarse
 from vidbot_jax.baselines import octo, release
+from vidbot_jax.baselines.samples import ArraySamples, map_dataset
 from vidbot_jax.train.loop import fit, jsonable, train_config
 
 RELEASE_NAME = "octo"
@@ -35,52 +35,20 @@ class OctoTask:
         return octo.loss_fn(params, batch, self.cfg)
 
 
-class OctoSamples:
-    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
-        self.arrays = arrays
-
-    def __len__(self) -> int:
-        return int(self.arrays["x"].shape[0])
-
-    def batch(self, indices: np.ndarray) -> dict:
-        return {k: v[indices] for k, v in self.arrays.items()}
-
-
 @partial(jax.jit, static_argnames=("cfg",))
 def _features(rgb, depth, K, mask, bbox, traj, *, cfg: octo.OctoConfig):
     def one(im, d, k, m, box, tr):
         obs = coarse.Observation(rgb=im, depth=d, K=k, mask=m, bbox=box, text=jnp.zeros((1,)))
-        return octo.net_input(obs, tr[0], cfg), octo.targets(tr, cfg)
+        return {"x": octo.net_input(obs, tr[0], cfg), "target": octo.targets(tr, cfg)}
 
     return jax.vmap(one)(rgb, depth, K, mask, bbox, traj)
 
 
-def samples_from_dataset(data: str | Path, cfg: octo.OctoConfig, text_encoder=None, chunk: int = 64) -> OctoSamples:
-    from vidbot_jax.data.loader import AffordanceDataset
-
-    ds = AffordanceDataset(str(data))
-    if len(ds) == 0:
-        raise ValueError(f"{data}: no samples to train on")
-    if text_encoder is None:
-        from vidbot_jax.text import get_text_encoder
-
-        text_encoder = get_text_encoder()
-    out: dict[str, list] = {"x": [], "target": [], "text": []}
-    for start in range(0, len(ds), chunk):
-        items = [ds[i] for i in range(start, min(start + chunk, len(ds)))]
-        padded = items + items[:1] * (chunk - len(items))
-
-        def stack(key, dtype, rows=padded):
-            return np.stack([np.asarray(it[key], dtype) for it in rows])
-
-        x, tgt = _features(stack("rgb", np.uint8), stack("depth", np.float32), stack("K", np.float32),
-                           stack("object_mask", bool), stack("object_box", np.float32),
-                           stack("trajectory", np.float32), cfg=cfg)
-        n = len(items)
-        out["x"].append(np.asarray(x[:n], np.float32))
-        out["target"].append(np.asarray(tgt[:n], np.float32))
-        out["text"].append(np.asarray(text_encoder([it["instruction"] for it in items]), np.float32))
-    return OctoSamples({k: np.concatenate(v) for k, v in out.items()})
+def samples_from_dataset(data: str | Path, cfg: octo.OctoConfig, text_encoder=None, chunk: int = 64
+                         ) -> ArraySamples:
+    """A built dataset -> samples x (N, S, S, 6), target (N, W, 3), text (N, 384)."""
+    arrays, _ = map_dataset(data, partial(_features, cfg=cfg), text_encoder, chunk)
+    return ArraySamples(arrays)
 
 
 def small_config() -> octo.OctoConfig:

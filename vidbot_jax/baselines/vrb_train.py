@@ -20,6 +20,7 @@ import numpy as np
 
 from vidbot_jax import coarse
 from vidbot_jax.baselines import release, vrb
+from vidbot_jax.baselines.samples import ArraySamples, map_dataset
 from vidbot_jax.train.loop import fit, jsonable, train_config
 
 RELEASE_NAME = "vrb"  # vrb.safetensors + vrb.json
@@ -40,18 +41,12 @@ class VrbTask:
                                   self.cfg)
 
 
-class VrbSamples:
-    """Host arrays of N samples: crop (N, S, S, 3), text (N, 384), direction (N, 2), valid (N,)."""
+class VrbSamples(ArraySamples):
+    """crop (N, S, S, 3), text (N, 384), direction (N, 2), valid (N,); the training set's median line length."""
 
     def __init__(self, arrays: dict[str, np.ndarray], line_length_m: float) -> None:
-        self.arrays = arrays
+        super().__init__(arrays)
         self.line_length_m = line_length_m
-
-    def __len__(self) -> int:
-        return int(self.arrays["crop"].shape[0])
-
-    def batch(self, indices: np.ndarray) -> dict:
-        return {k: v[indices] for k, v in self.arrays.items()}
 
 
 @partial(jax.jit, static_argnames=("cfg",))
@@ -59,43 +54,15 @@ def _features(rgb, depth, K, mask, bbox, traj, *, cfg: vrb.VrbConfig):
     def one(im, d, k, m, box, tr):
         obs = coarse.Observation(rgb=im, depth=d, K=k, mask=m, bbox=box, text=jnp.zeros((1,)))
         direction, valid = vrb.label_direction(tr, k, cfg)
-        return vrb.crop_input(obs, cfg), direction, valid
+        return {"crop": vrb.crop_input(obs, cfg), "direction": direction, "valid": valid}
 
     return jax.vmap(one)(rgb, depth, K, mask, bbox, traj)
 
 
 def samples_from_dataset(data: str | Path, cfg: vrb.VrbConfig, text_encoder=None, chunk: int = 64) -> VrbSamples:
-    """A built dataset -> :class:`VrbSamples` (features in jitted fixed-size chunks)."""
-    from vidbot_jax.data.loader import AffordanceDataset
-
-    ds = AffordanceDataset(str(data))
-    if len(ds) == 0:
-        raise ValueError(f"{data}: no samples to train on")
-    if text_encoder is None:
-        from vidbot_jax.text import get_text_encoder
-
-        text_encoder = get_text_encoder()
-    out: dict[str, list] = {k: [] for k in ("crop", "text", "direction", "valid")}
-    trajs = []
-    for start in range(0, len(ds), chunk):
-        items = [ds[i] for i in range(start, min(start + chunk, len(ds)))]
-        padded = items + items[:1] * (chunk - len(items))
-
-        def stack(key, dtype, rows=padded):
-            return np.stack([np.asarray(it[key], dtype) for it in rows])
-
-        crop, direction, valid = _features(stack("rgb", np.uint8), stack("depth", np.float32),
-                                           stack("K", np.float32), stack("object_mask", bool),
-                                           stack("object_box", np.float32), stack("trajectory", np.float32),
-                                           cfg=cfg)
-        n = len(items)
-        out["crop"].append(np.asarray(crop[:n], np.float32))
-        out["direction"].append(np.asarray(direction[:n], np.float32))
-        out["valid"].append(np.asarray(valid[:n], bool))
-        out["text"].append(np.asarray(text_encoder([it["instruction"] for it in items]), np.float32))
-        trajs.append(stack("trajectory", np.float32, items))
-    arrays = {k: np.concatenate(v) for k, v in out.items()}
-    return VrbSamples(arrays, vrb.median_line_length(np.concatenate(trajs)))
+    """A built dataset -> :class:`VrbSamples`."""
+    arrays, trajs = map_dataset(data, partial(_features, cfg=cfg), text_encoder, chunk)
+    return VrbSamples(arrays, vrb.median_line_length(trajs))
 
 
 def small_config() -> vrb.VrbConfig:
