@@ -21,7 +21,6 @@ from tqdm.auto import tqdm
 from vidbot_jax import coarse
 from vidbot_jax.baselines import gapartnet, release
 from vidbot_jax.baselines.samples import ArraySamples
-from vidbot_jax.train.loop import fit, jsonable, train_config
 
 RELEASE_NAME = "gapartnet"
 
@@ -105,16 +104,13 @@ def train_gapartnet_main(*, out_dir: str | Path, steps: int = 2000, batch_size: 
     """Simulates the labels, trains the estimator, writes the run folder and ``release/``."""
     cfg = small_config() if small else gapartnet.GAPartNetConfig()
     ds = simulate_samples(num_scenes, views_per_scene, cfg, seed, tasks, progress)
-    task = GAPartNetTask(cfg)
-    tcfg = train_config(steps=steps, batch_size=batch_size, seed=seed, learning_rate=learning_rate,
-                        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
-    config = {"task": jsonable(task), "train": jsonable(tcfg), "num_samples": len(ds), "travel": ds.travel,
-              "num_scenes": num_scenes, "views_per_scene": views_per_scene}
-    result = fit(task, ds, tcfg, Path(out_dir), config, time_budget_s=time_budget_s, progress=progress)
-    state = result.pop("state")
-    release.save_release(Path(out_dir) / "release", RELEASE_NAME, jax.device_get(state.ema_params), cfg,
-                         {"travel": ds.travel, "provenance": {"steps": int(state.step), "num_samples": len(ds),
-                                                              "num_scenes": num_scenes, "seed": seed}})
+    result = release.train_and_release(
+        GAPartNetTask(cfg), ds, out_dir, RELEASE_NAME, cfg, steps=steps, batch_size=batch_size, seed=seed,
+        learning_rate=learning_rate,
+        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every,
+        time_budget_s=time_budget_s, progress=progress,
+        config_extra={"travel": ds.travel, "num_scenes": num_scenes, "views_per_scene": views_per_scene},
+        release_extra={"travel": ds.travel, "provenance": {"num_scenes": num_scenes, "seed": seed}})
     return {"kind": "gapartnet", **result, "travel": ds.travel}
 
 

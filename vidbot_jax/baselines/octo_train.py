@@ -18,7 +18,6 @@ import jax.numpy as jnp
 from vidbot_jax import coarse
 from vidbot_jax.baselines import octo, release
 from vidbot_jax.baselines.samples import ArraySamples, map_dataset
-from vidbot_jax.train.loop import fit, jsonable, train_config
 
 RELEASE_NAME = "octo"
 
@@ -62,14 +61,12 @@ def train_octo_main(*, out_dir: str | Path, data: str, steps: int = 2000, batch_
                     text_encoder=None, progress: bool = True, **_unused) -> dict[str, Any]:
     cfg = small_config() if small else octo.OctoConfig()
     ds = samples_from_dataset(data, cfg, text_encoder)
-    task = OctoTask(cfg)
-    tcfg = train_config(steps=steps, batch_size=batch_size, seed=seed, learning_rate=learning_rate,
-                        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
-    config = {"task": jsonable(task), "train": jsonable(tcfg), "data": str(data), "num_samples": len(ds)}
-    result = fit(task, ds, tcfg, Path(out_dir), config, time_budget_s=time_budget_s, progress=progress)
-    state = result.pop("state")
-    release.save_release(Path(out_dir) / "release", RELEASE_NAME, jax.device_get(state.ema_params), cfg,
-                         {"provenance": {"data": str(data), "steps": int(state.step), "num_samples": len(ds)}})
+    result = release.train_and_release(
+        OctoTask(cfg), ds, out_dir, RELEASE_NAME, cfg, steps=steps, batch_size=batch_size, seed=seed,
+        learning_rate=learning_rate,
+        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every,
+        time_budget_s=time_budget_s, progress=progress,
+        config_extra={"data": str(data)}, release_extra={"provenance": {"data": str(data)}})
     return {"kind": "octo", **result}
 
 

@@ -46,3 +46,24 @@ def load_release(directory: str | Path, name: str, cfg_cls: type, init_params: C
     if want != jax.tree.map(lambda a: a.shape, params):
         raise ValueError(f"{d}: the parameter shapes of {name}.safetensors do not match its {name}.json config")
     return cfg, params, meta
+
+
+def train_and_release(task, ds, out_dir: str | Path, name: str, cfg, *, steps: int, batch_size: int, seed: int,
+                      learning_rate: float, warmup_steps: int, log_every: int, checkpoint_every: int,
+                      time_budget_s: float | None, progress: bool, config_extra: dict[str, Any],
+                      release_extra: dict[str, Any]) -> dict[str, Any]:
+    """A baseline's run: the shared loop (:func:`vidbot_jax.train.loop.fit`) on ``ds``, then its EMA parameters
+    as ``<out_dir>/release`` (``release_extra`` plus the provenance: steps, sample count). -> the loop's summary
+    (without the state)."""
+    from vidbot_jax.train.loop import fit, jsonable, train_config
+
+    tcfg = train_config(steps=steps, batch_size=batch_size, seed=seed, learning_rate=learning_rate,
+                        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
+    config = {"task": jsonable(task), "train": jsonable(tcfg), "num_samples": len(ds), **config_extra}
+    result = fit(task, ds, tcfg, Path(out_dir), config, time_budget_s=time_budget_s, progress=progress)
+    state = result.pop("state")
+    extra = dict(release_extra)
+    extra["provenance"] = {**extra.get("provenance", {}), "steps": int(state.step), "num_samples": len(ds)}
+    save_release(Path(out_dir) / "release", name, jax.device_get(state.ema_params), cfg, extra)
+    return result
+

@@ -8,21 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+from vidbot_jax.train.batches import ArraySamples
 
-class ArraySamples:
-    """N samples as a dict of host arrays with a common leading axis (``len`` / ``batch(indices)``)."""
-
-    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
-        n = {k: v.shape[0] for k, v in arrays.items()}
-        if len(set(n.values())) != 1:
-            raise ValueError(f"samples disagree on their count: {n}")
-        self.arrays = arrays
-
-    def __len__(self) -> int:
-        return int(next(iter(self.arrays.values())).shape[0])
-
-    def batch(self, indices: np.ndarray) -> dict:
-        return {k: v[indices] for k, v in self.arrays.items()}
+__all__ = ["ArraySamples", "map_dataset"]
 
 
 def map_dataset(data: str | Path, featurize: Callable, text_encoder=None, chunk: int = 64

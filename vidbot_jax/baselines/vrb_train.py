@@ -21,7 +21,6 @@ import numpy as np
 from vidbot_jax import coarse
 from vidbot_jax.baselines import release, vrb
 from vidbot_jax.baselines.samples import ArraySamples, map_dataset
-from vidbot_jax.train.loop import fit, jsonable, train_config
 
 RELEASE_NAME = "vrb"  # vrb.safetensors + vrb.json
 
@@ -77,15 +76,14 @@ def train_vrb_main(*, out_dir: str | Path, data: str, steps: int = 2000, batch_s
     """Trains the VRB direction network; writes the run folder and ``release/`` (see the module docstring)."""
     cfg = small_config() if small else vrb.VrbConfig()
     ds = samples_from_dataset(data, cfg, text_encoder)
-    task = VrbTask(cfg)
-    tcfg = train_config(steps=steps, batch_size=batch_size, seed=seed, learning_rate=learning_rate,
-                        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
-    config = {"task": jsonable(task), "train": jsonable(tcfg), "data": str(data), "num_samples": len(ds),
-              "valid_directions": int(ds.arrays["valid"].sum()), "line_length_m": ds.line_length_m}
-    result = fit(task, ds, tcfg, Path(out_dir), config, time_budget_s=time_budget_s, progress=progress)
-    state = result.pop("state")
-    save_release(Path(out_dir) / "release", jax.device_get(state.ema_params), cfg, ds.line_length_m,
-                 {"data": str(data), "steps": int(state.step), "num_samples": len(ds)})
+    result = release.train_and_release(
+        VrbTask(cfg), ds, out_dir, RELEASE_NAME, cfg, steps=steps, batch_size=batch_size, seed=seed,
+        learning_rate=learning_rate,
+        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every,
+        time_budget_s=time_budget_s, progress=progress,
+        config_extra={"data": str(data), "valid_directions": int(ds.arrays["valid"].sum()),
+                      "line_length_m": ds.line_length_m},
+        release_extra={"line_length_m": ds.line_length_m, "provenance": {"data": str(data)}})
     return {"kind": "vrb", **result, "line_length_m": ds.line_length_m}
 
 

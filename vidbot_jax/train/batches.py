@@ -151,3 +151,21 @@ def batch_indices(seed: int, num_samples: int, batch_size: int, position: int) -
 def to_device(batch: CoarseBatch) -> CoarseBatch:
     """numpy leaves -> jnp arrays on the default device (use ``sharding.shard_batch`` for a mesh)."""
     return jax.tree_util.tree_map(jnp.asarray, batch)
+
+
+class ArraySamples:
+    """N samples as a dict of host arrays with a common leading axis: the training loop's ``Samples`` protocol
+    (``len`` / ``batch(indices)`` -> the dict of the selected rows)."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+        n = {k: v.shape[0] for k, v in arrays.items()}
+        if len(set(n.values())) != 1:
+            raise ValueError(f"samples disagree on their count: {n}")
+        self.arrays = arrays
+
+    def __len__(self) -> int:
+        return int(next(iter(self.arrays.values())).shape[0])
+
+    def batch(self, indices: np.ndarray):
+        return {k: v[indices] for k, v in self.arrays.items()}
+

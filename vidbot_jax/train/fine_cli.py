@@ -21,25 +21,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from vidbot_jax import coarse, fine, tsdf
+from vidbot_jax.train.batches import ArraySamples
 from vidbot_jax.train.fine_step import FineBatch, FineTask
 from vidbot_jax.train.loop import fit, jsonable, train_config
 from vidbot_jax.train.optim import OptimConfig
 
 
-class FineSamples:
+class FineSamples(ArraySamples):
     """Host arrays of N fine-model samples (the fields of :class:`FineBatch`, leading axis N)."""
 
-    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
-        n = {k: v.shape[0] for k, v in arrays.items()}
-        if len(set(n.values())) != 1:
-            raise ValueError(f"fine samples disagree on their count: {n}")
-        self.arrays = arrays
-
-    def __len__(self) -> int:
-        return int(self.arrays["traj"].shape[0])
-
     def batch(self, indices: np.ndarray) -> FineBatch:
-        return FineBatch(**{k: v[indices] for k, v in self.arrays.items()})
+        return FineBatch(**super().batch(indices))
 
 
 @partial(jax.jit, static_argnames=("resolution", "crop"))
