@@ -83,20 +83,27 @@ def predict_observation(observation, key, *, trials: int = 1, ablation: str = "f
 
 
 def predict_observations(observations, key, *, ablation: str = "full", gripper: str = "franka",
-                         checkpoint: str | None = None):
+                         checkpoint: str | None = None, base_config=None, goal_points=None, use_goal_points=None):
     """One ``predict`` call for several observations sharing an instruction: row j draws with predict's
-    per-row stream of ``key`` (``fold_in``), so a row's result does not depend on the others."""
+    per-row stream of ``key`` (``fold_in``), so a row's result does not depend on the others.
+
+    ``base_config``: sampler settings to use instead of the release's (its goal/contact/fine parts are the
+    release's); ``goal_points`` (B, G, 3) / ``use_goal_points`` (B,): J_goal candidates to use instead of the
+    predicted ones (``vidbot_jax.affordance.predict``)."""
     from vidbot_jax import affordance
 
     instructions = {o.instruction for o in observations}
     if len(instructions) != 1:
         raise ValueError(f"observations must share one instruction; got {sorted(instructions)}")
     cfg, params, _ = load_model(checkpoint)
+    if base_config is not None:
+        cfg = dataclasses.replace(base_config, goal=cfg.goal, contact=cfg.contact, fine=cfg.fine)
     cfg = dataclasses.replace(cfg, ablation=ablation)
     cfg, weights = affordance.config_for_instruction(observations[0].instruction, cfg)
     rows = [model_observation(o, cfg.goal) for o in observations]
     batch = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *rows)
-    return affordance.predict(params, batch, hand_points(gripper, cfg.hand_points), key, weights, cfg)
+    return affordance.predict(params, batch, hand_points(gripper, cfg.hand_points), key, weights, cfg,
+                              goal_points=goal_points, use_goal_points=use_goal_points)
 
 
 def to_env_affordance(aff, top_k: int = 1) -> Affordance:

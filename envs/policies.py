@@ -24,7 +24,8 @@ import numpy as np
 from envs.executor import H_DEFAULT, Affordance
 
 PolicyFn = Callable[..., Affordance]
-BASELINE_NAMES = ("vrb", "gapartnet", "octo")  # registered by envs.baselines on first use
+# registered by envs.baselines on first use; each also as NAME-nostd (its own contact instead of our model's)
+BASELINE_NAMES = ("vrb", "gapartnet", "octo", "octo-diffusion", "where2act", "gflow")
 POLICIES: dict[str, PolicyFn] = {}
 
 
@@ -41,7 +42,7 @@ def register_policy(name: str):
 def get_policy(name: str) -> PolicyFn:
     if name.startswith("vidbot") and name not in POLICIES:
         import envs.learned  # noqa: F401  (registers the learned policies; imports vidbot_jax)
-    if name in BASELINE_NAMES and name not in POLICIES:
+    if name.removesuffix("-nostd") in BASELINE_NAMES and name not in POLICIES:
         import envs.baselines  # noqa: F401  (registers the Table 1 baselines)
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; valid policies: {', '.join(sorted(POLICIES))}")

@@ -5,7 +5,9 @@
 #   OUT=/some/dir bash experiments/device_eval.sh
 #
 # Knobs: STEPS (the steps to run, in order; default all), CHECKPOINT (release folder; default the shipped one),
-# PAPER_VIEWS (0,1,2), DEADLINE (epoch s), EXT_VIEWS (20) EXT_INSTANCES (5) EXT_TRAJ (5), ABL_VIEWS (10) ABL_INSTANCES (2), LIMIT_* (seconds).
+# PAPER_VIEWS (0,1,2), DEADLINE (epoch s), EXT_VIEWS (20) EXT_INSTANCES (5) EXT_TRAJ (5), ABL_VIEWS (10)
+# ABL_INSTANCES (2), LIMIT_* (seconds), BASELINES (the baseline policies of step table1_baselines; each run with
+# both protocols, the extended one at BASE_VIEWS (5) BASE_INSTANCES (2) BASE_TRAJ (5)).
 set -uo pipefail
 OUT=${OUT:-results/device_eval}
 PYTHON=${PYTHON:-python}
@@ -14,6 +16,7 @@ EXT_INSTANCES=${EXT_INSTANCES:-5}
 EXT_TRAJ=${EXT_TRAJ:-5}
 ABL_VIEWS=${ABL_VIEWS:-10}
 ABL_INSTANCES=${ABL_INSTANCES:-2}
+BASELINES=${BASELINES:-vrb gapartnet octo octo-diffusion gflow where2act}
 mkdir -p "$OUT"
 export MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONUNBUFFERED=1
 DEADLINE=${DEADLINE:-0}  # optional: epoch seconds by which every step must have ended (later steps are skipped)
@@ -47,6 +50,11 @@ for s in $STEPS; do
     table2_extended) step table2_extended "${LIMIT_TABLE2_EXT:-130}" $PYTHON experiments/ablation.py \
       --protocol extended --views-per-task "$ABL_VIEWS" --instances "$ABL_INSTANCES" --trajectories "$EXT_TRAJ" \
       --out-dir "$OUT/table2_ext" $CKPT_FLAG ;;
+    table1_baselines) for p in $BASELINES; do
+        step "baseline_$p" "${LIMIT_BASELINE:-120}" $PYTHON experiments/benchmark.py --policy "$p" --protocol both \
+          --views-per-task "${BASE_VIEWS:-5}" --instances "${BASE_INSTANCES:-2}" --trajectories "${BASE_TRAJ:-5}" \
+          --out-dir "$OUT/baselines" $CKPT_FLAG
+      done ;;
     bench_sampling) step bench_sampling "${LIMIT_SAMPLING:-60}" $PYTHON experiments/bench_sampling.py --repeats 3 \
       --dtype bfloat16 --collision field ;;
     bench_extraction) step bench_extraction "${LIMIT_EXTRACTION:-50}" $PYTHON experiments/bench_extraction.py \

@@ -14,6 +14,7 @@
 #       the persistent compilation cache, so that the real runs start stepping at once (a GPU compile of the
 #       goal predictor took 128 s otherwise); the warm-up runs go to $OUT_ROOT/warm/
 #   VRB (1) VRB_STEPS (2000)   also train the VRB baseline's direction network (issue 8) -> $OUT_ROOT/vrb/release
+#   OCTO (1) OCTO_STEPS (2000)   also train the Octo baseline, both action heads -> $OUT_ROOT/octo{,_diffusion}/release
 #   SMALL=1   tiny models (a CPU dry run of the whole script)
 # The three trainings run concurrently on the one GPU (each takes a share of its memory: the goal predictor at
 # 256x448 needs about 0.65 GB of activations per sample, so its batch is 32).
@@ -36,6 +37,8 @@ CONTACT_HW=${CONTACT_HW:-}
 WARM_COMPILE=${WARM_COMPILE:-1}
 VRB=${VRB:-1}
 VRB_STEPS=${VRB_STEPS:-2000}
+OCTO=${OCTO:-1}
+OCTO_STEPS=${OCTO_STEPS:-2000}
 DATA=${DATA:-$OUT_ROOT/dataset}
 SMALL_FLAG=""
 if [ "${SMALL:-0}" = "1" ]; then SMALL_FLAG="--small"; fi
@@ -54,15 +57,20 @@ train() {  # model steps batch memory-fraction out-dir budget hw
     --time-budget-s "$6" $(hw_flag "$7") $SMALL_FLAG
 }
 train_all() {  # out-root budget: the three trainings concurrently on the one GPU
-  train goal "$GOAL_STEPS" "$COARSE_BATCH" 0.42 "$1/goal" "$2" "$GOAL_HW" > "$1/goal.log" 2>&1 & p1=$!
-  train contact "$CONTACT_STEPS" "$COARSE_BATCH" 0.30 "$1/contact" "$2" "$CONTACT_HW" > "$1/contact.log" 2>&1 & p2=$!
+  train goal "$GOAL_STEPS" "$COARSE_BATCH" 0.38 "$1/goal" "$2" "$GOAL_HW" > "$1/goal.log" 2>&1 & p1=$!
+  train contact "$CONTACT_STEPS" "$COARSE_BATCH" 0.28 "$1/contact" "$2" "$CONTACT_HW" > "$1/contact.log" 2>&1 & p2=$!
   train fine "$FINE_STEPS" "$FINE_BATCH" 0.22 "$1/fine" "$2" "" > "$1/fine.log" 2>&1 & p3=$!
-  local p4=""
+  local extra=()
   if [ "$VRB" = "1" ]; then
-    train vrb "$VRB_STEPS" "$COARSE_BATCH" 0.04 "$1/vrb" "$2" "" > "$1/vrb.log" 2>&1 & p4=$!
+    train vrb "$VRB_STEPS" "$COARSE_BATCH" 0.04 "$1/vrb" "$2" "" > "$1/vrb.log" 2>&1 & extra+=($!)
+  fi
+  if [ "$OCTO" = "1" ]; then  # the baselines' failures do not fail the release
+    train octo "$OCTO_STEPS" "$COARSE_BATCH" 0.03 "$1/octo" "$2" "" > "$1/octo.log" 2>&1 & extra+=($!)
+    train octo-diffusion "$OCTO_STEPS" "$COARSE_BATCH" 0.03 "$1/octo_diffusion" "$2" "" \
+      > "$1/octo_diffusion.log" 2>&1 & extra+=($!)
   fi
   local rc=0
-  if [ -n "$p4" ]; then wait $p4 || rc=1; fi
+  for p in "${extra[@]}"; do wait "$p" || echo "a baseline's training failed (see its log)"; done
   wait $p1 || rc=1
   wait $p2 || rc=1
   wait $p3 || rc=1

@@ -111,21 +111,20 @@ def test_vrb_trains_on_a_dataset_and_round_trips_its_release(tmp_path, tiny_data
         vrb_train.load_release(tmp_path)
 
 
-@pytest.mark.slow  # loads the shipped checkpoints and compiles the full-size contact predictor (~1 min on CPU)
-def test_registered_baseline_policies_answer_trials_and_groups(rendered):
-    """``vidbot eval --policy vrb|gapartnet|octo``: the shipped checkpoints load; one call answers all trials of a
-    view (per-trial draws) and ``many`` answers several views."""
-    import jax
+def test_own_contact_is_the_heatmap_peak_lifted_with_the_depth_there():
+    """VRB without standardisation: the peak of its heatmap, wherever it is (no object mask), at the depth there."""
+    from vidbot_jax import coarse, geometry
 
-    from envs.policies import get_policy
-
-    inst, obs, _ = rendered["T06"]
-    for name in ("vrb", "gapartnet", "octo"):
-        pol = get_policy(name)
-        aff = pol(obs, inst, jax.random.key(0), trials=2)
-        assert aff.contact.shape == (2, 3) and aff.trajectory.shape == (2, 80, 3)
-        np.testing.assert_allclose(aff.trajectory[:, 0], aff.contact, atol=1e-5)  # every trajectory starts there
-        assert np.all(np.isfinite(aff.trajectory))
-    outs = get_policy("octo").many([obs, obs], inst, jax.random.key(1), top_k=3)
-    assert len(outs) == 2 and outs[0].trajectory.shape == (3, 80, 3)
-    assert get_policy("gapartnet").supported_tasks[-1] == "T09"
+    h, w = 24, 32
+    K = jnp.asarray([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]], jnp.float32)
+    depth = jnp.full((h, w), 0.8).at[:, :8].set(0.0)  # no depth in the left columns
+    window = coarse.crop_window(jnp.asarray([4.0, 4.0, 20.0, 20.0]), coarse.ContactConfig(crop_size=16))
+    grid = np.asarray(coarse.crop_pixel_grid(window, 16))
+    prob = np.zeros((16, 16), np.float32)
+    prob[9, 12] = 1.0
+    prob[9, 0] = 2.0  # a higher peak where there is no depth: skipped
+    c = np.asarray(vrb.heatmap_peak_contact(jnp.asarray(prob), window, depth, K))
+    uv = np.round(grid[9, 12])
+    want = np.asarray(geometry.backproject_pixels(jnp.asarray(grid[9, 12])[None], jnp.asarray([0.8]), K))[0]
+    assert depth[int(uv[1]), int(uv[0])] > 0
+    np.testing.assert_allclose(c, want, atol=1e-5)

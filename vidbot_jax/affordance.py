@@ -18,6 +18,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from vidbot_jax import coarse, diffusion, fine, guidance, tsdf
@@ -159,6 +160,8 @@ def predict(
     key: Array,
     weights: guidance.GuidanceWeights,
     config: AffordanceConfig,
+    goal_points: Array | None = None,
+    use_goal_points: Array | None = None,
 ) -> Affordance:
     """Batched inference: ``obs`` with leading axis B -> :class:`Affordance` with leading axis B.
 
@@ -169,17 +172,39 @@ def predict(
       key: PRNG key; observation i uses ``fold_in(key, i)``, so results do not depend on the batch size.
       weights: guidance weights (traced; the verb preset's by default, see :func:`config_for_instruction`).
       config: static settings (shapes, preset resolution, ablation).
+      goal_points: optional (B, G, 3) camera-frame points that replace J_goal's goal candidates where
+        ``use_goal_points`` (B,) bool is set (test-time guidance from a buffer of reached end points, §4.5);
+        G = :func:`num_goal_candidates`. The fine model's goal condition stays the predicted goal.
 
     The ablations V2-V4 only zero a guidance weight, so they run the full model's compiled program.
     """
     weights = _ablated(weights, config.ablation)
     if config.ablation in ("V2", "V3", "V4"):
         config = dataclasses.replace(config, ablation="full")
-    return _predict(params, obs, hand_points, key, weights, config)
+    override = None
+    if goal_points is not None:
+        b = obs.rgb.shape[0]
+        want = (b, num_goal_candidates(config), 3)
+        if tuple(np.shape(goal_points)) != want:
+            raise ValueError(f"goal_points must have shape {want} (camera frame, metres); got "
+                             f"{tuple(np.shape(goal_points))}")
+        if use_goal_points is None:
+            use_goal_points = np.ones((b,), bool)
+        if tuple(np.shape(use_goal_points)) != (b,):
+            raise ValueError(f"use_goal_points must have shape ({b},); got {tuple(np.shape(use_goal_points))}")
+        if not isinstance(goal_points, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(goal_points))):
+            raise ValueError("goal_points contains NaN or inf values")
+        override = (jnp.asarray(goal_points, jnp.float32), jnp.asarray(use_goal_points, bool))
+    return _predict(params, obs, hand_points, key, weights, config, override)
+
+
+def num_goal_candidates(config: AffordanceConfig) -> int:
+    """G: the number of J_goal candidates per observation (GMM goal samples + points on the goal ray)."""
+    return config.readout.num_samples + len(config.goal_ray_scales)
 
 
 @partial(jax.jit, static_argnames=("config",))
-def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig) -> Affordance:
+def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, goal_override=None) -> Affordance:
     b = obs.rgb.shape[0]
     key_coarse, key_obs = jax.random.split(key)
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key_obs, i), 3))(jnp.arange(b))
@@ -188,6 +213,9 @@ def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig) -
     scene, normal, net_vol = jax.vmap(
         lambda o, c, g, k: _observation_scene(o, c, g, hand_points, k, config))(obs, pred.contact, pred.goal,
                                                                                 keys[:, 0])
+    if goal_override is not None:
+        points, use = goal_override
+        scene = scene.replace(goals=jnp.where(use[:, None, None], points, scene.goals))
     contact = pred.contact.best
     goal = pred.goal.best
     use_goal = config.ablation != "V1"

@@ -150,11 +150,23 @@ def eval_(
         raise typer.Exit(2) from e
 
 
+# baseline -> (module, function, trains on --data, extra keyword arguments)
+BASELINE_TRAINERS = {
+    "vrb": ("vidbot_jax.baselines.vrb_train", "train_vrb_main", True, {}),
+    "octo": ("vidbot_jax.baselines.octo_train", "train_octo_main", True, {}),
+    "octo-diffusion": ("vidbot_jax.baselines.octo_train", "train_octo_main", True, {"head": "diffusion"}),
+    "gapartnet": ("vidbot_jax.baselines.gapartnet_train", "train_gapartnet_main", False, {}),
+    "gflow": ("vidbot_jax.baselines.gflow_train", "train_gflow_main", False, {}),
+    "where2act": ("vidbot_jax.baselines.where2act_train", "train_where2act_main", False, {}),
+}
+
+
 @app.command()
 def train(
     model: str = typer.Argument(..., help="goal | contact (the coarse predictors) | fine (trajectory diffusion) | "
-                                          "vrb | gapartnet | octo (the baselines' networks; gapartnet "
-                                          "simulates its own labels)."),
+                                          "vrb | gapartnet | octo | octo-diffusion | where2act | gflow (the "
+                                          "baselines' networks; gapartnet, where2act and gflow simulate their "
+                                          "own labels)."),
     out_dir: str = typer.Option(..., help="Run folder: checkpoints/, log.jsonl, losses.png, params_ema/."),
     data: str = typer.Option(None, help="A dataset folder from `vidbot build-dataset` (or, for goal/contact, an "
                                         ".npz in the vidbot_jax/train/batches.py layout)."),
@@ -190,8 +202,9 @@ def train(
     if size not in ("default", "compact"):
         console.print(f"[red]error:[/red] size must be 'default' or 'compact'; got {size!r}")
         raise typer.Exit(2)
-    if model not in ("goal", "contact", "fine", "vrb", "gapartnet", "octo"):
-        console.print(f"[red]error:[/red] model must be goal, contact, fine, vrb, gapartnet or octo; got {model!r}")
+    models = ("goal", "contact", "fine", *BASELINE_TRAINERS)
+    if model not in models:
+        console.print(f"[red]error:[/red] model must be one of {', '.join(models)}; got {model!r}")
         raise typer.Exit(2)
     common = dict(out_dir=out_dir, data=data, steps=steps, batch_size=batch_size, seed=seed,
                   learning_rate=learning_rate, warmup_steps=warmup_steps, log_every=log_every,
@@ -203,22 +216,13 @@ def train(
             if data is None:
                 raise ValueError("the fine model trains on a dataset folder: give --data")
             summary = train_fine_main(**common)
-        elif model == "vrb":
-            from vidbot_jax.baselines.vrb_train import train_vrb_main
+        elif model in BASELINE_TRAINERS:
+            import importlib
 
-            if data is None:
-                raise ValueError("the VRB baseline trains on a dataset folder: give --data")
-            summary = train_vrb_main(**common)
-        elif model == "octo":
-            from vidbot_jax.baselines.octo_train import train_octo_main
-
-            if data is None:
-                raise ValueError("the Octo baseline trains on a dataset folder: give --data")
-            summary = train_octo_main(**common)
-        elif model == "gapartnet":
-            from vidbot_jax.baselines.gapartnet_train import train_gapartnet_main
-
-            summary = train_gapartnet_main(**common)
+            module, fn, needs_data, extra = BASELINE_TRAINERS[model]
+            if needs_data and data is None:
+                raise ValueError(f"the {model} baseline trains on a dataset folder: give --data")
+            summary = getattr(importlib.import_module(module), fn)(**common, **extra)
         else:
             from vidbot_jax.train.coarse_cli import train_coarse_main
 

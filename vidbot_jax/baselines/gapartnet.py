@@ -3,11 +3,13 @@ pivot) trained with simulator labels on training object instances, driving GAPar
 the estimated axis. Articulated tasks only (T01-T09), as in the paper's Table 1.
 
 Estimator: the masked object crop (RGB) plus its point map relative to the object's centroid (metres, camera
-frame) -> joint-type logits, the joint axis (sign-free) and the pivot as an offset from the centroid.
+frame) -> joint-type logits, the joint axis (sign-free), the pivot and the handle (GAPartNet's handle pose: the
+grasp point) as offsets from the centroid.
 Heuristics (after GAPartNet's interaction policies): grasp the contact (standardised: our model's contact, as
-the paper does for every baseline), then a slide moves along the axis by the median training travel, a hinge
-rotates the contact about the estimated axis by the median training angle; the sign follows the verb (open /
-pull: away from the part's surface, i.e. along its outward normal; close / push: into it).
+the paper does for every baseline; without standardisation, the estimated handle), then a slide moves along the
+axis by the median training travel, a hinge rotates the contact about the estimated axis by the median training
+angle; the sign follows the verb (open / pull: away from the part's surface, i.e. along its outward normal;
+close / push: into it).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ class GAPartNetConfig:
     norm_groups: int = 8
     hidden: tuple[int, ...] = (128,)
     pivot_weight: float = 10.0  # loss weight of the pivot offset (metres^2), hinges only
+    handle_weight: float = 10.0  # loss weight of the handle offset (metres^2)
     horizon: int = 80
 
     @property
@@ -46,7 +49,7 @@ class GAPartNetConfig:
 
 
 class PartPoseNet(nn.Module):
-    """x (B, S, S, 6) -> {type_logits (B, 2), axis (B, 3) unit, pivot_offset (B, 3) metres}."""
+    """x (B, S, S, 6) -> {type_logits (B, 2), axis (B, 3) unit, pivot_offset, handle_offset (B, 3) metres}."""
 
     cfg: GAPartNetConfig
 
@@ -54,9 +57,9 @@ class PartPoseNet(nn.Module):
     def __call__(self, x: Array) -> dict[str, Array]:
         c = self.cfg
         feats = Encoder2D(c.channels, norm_groups=c.norm_groups, name="encoder")(x)
-        out = MLP(c.hidden, 8, name="head")(jnp.mean(feats[-1], axis=(1, 2)))
+        out = MLP(c.hidden, 11, name="head")(jnp.mean(feats[-1], axis=(1, 2)))
         axis = out[:, 2:5] * jax.lax.rsqrt(jnp.sum(out[:, 2:5] ** 2, -1, keepdims=True) + 1e-6)
-        return {"type_logits": out[:, :2], "axis": axis, "pivot_offset": out[:, 5:8]}
+        return {"type_logits": out[:, :2], "axis": axis, "pivot_offset": out[:, 5:8], "handle_offset": out[:, 8:11]}
 
 
 def net_input(obs: coarse.Observation, cfg: GAPartNetConfig) -> tuple[Array, Array]:
@@ -74,17 +77,18 @@ def net_input(obs: coarse.Observation, cfg: GAPartNetConfig) -> tuple[Array, Arr
 
 
 def loss_fn(params: dict, batch: dict, cfg: GAPartNetConfig) -> tuple[Array, dict]:
-    """Cross-entropy of the joint type + (1 - |cos|) of the axis + pivot offset L2 (hinges)."""
+    """Cross-entropy of the joint type + (1 - |cos|) of the axis + pivot offset L2 (hinges) + handle offset L2."""
     out = PartPoseNet(cfg).apply(params, batch["x"])
     ce = -jnp.mean(jnp.take_along_axis(jax.nn.log_softmax(out["type_logits"]), batch["joint_type"][:, None], 1))
     axis_err = jnp.mean(1.0 - jnp.abs(jnp.sum(out["axis"] * batch["axis"], -1)))
     hinge = (batch["joint_type"] == 0).astype(jnp.float32)
     piv = jnp.sum(jnp.sum((out["pivot_offset"] - batch["pivot_offset"]) ** 2, -1) * hinge) / jnp.maximum(
         jnp.sum(hinge), 1.0)
+    handle = jnp.mean(jnp.sum((out["handle_offset"] - batch["handle_offset"]) ** 2, -1))
     acc = jnp.mean((jnp.argmax(out["type_logits"], -1) == batch["joint_type"]).astype(jnp.float32))
-    loss = ce + axis_err + cfg.pivot_weight * piv
+    loss = ce + axis_err + cfg.pivot_weight * piv + cfg.handle_weight * handle
     return loss, {"loss": loss, "type_ce": ce, "axis_1_minus_cos": axis_err, "pivot_mse_m2": piv,
-                  "type_accuracy": acc}
+                  "handle_mse_m2": handle, "type_accuracy": acc}
 
 
 def heuristic_trajectory(contact: Array, outward: Array, joint_type: Array, axis: Array, pivot: Array,
@@ -113,7 +117,8 @@ def heuristic_trajectory(contact: Array, outward: Array, joint_type: Array, axis
 @partial(jax.jit, static_argnames=("cfg",))
 def plan(params: dict, obs: coarse.Observation, contact: Array, outward: Array, opening: Array,
          slide_travel: Array, hinge_travel: Array, cfg: GAPartNetConfig) -> dict[str, Array]:
-    """Batched: obs (leading B), contact / outward (B, 3) camera frame, opening (B,) -> estimates + trajectory."""
+    """Batched: obs (leading B), contact / outward (B, 3) camera frame, opening (B,) -> estimates (joint_type,
+    axis, pivot, handle) + trajectory (B, H, 3) from ``contact``."""
     x, centroid = jax.vmap(lambda o: net_input(o, cfg))(obs)
     out = PartPoseNet(cfg).apply(params, x)
     jt = jnp.argmax(out["type_logits"], -1)
@@ -121,7 +126,15 @@ def plan(params: dict, obs: coarse.Observation, contact: Array, outward: Array, 
     traj = jax.vmap(lambda c, n, t, a, p, op: heuristic_trajectory(c, n, t, a, p, op, slide_travel, hinge_travel,
                                                                    cfg.horizon))(
         contact, outward, jt, out["axis"], pivot, opening)
-    return {"joint_type": jt, "axis": out["axis"], "pivot": pivot, "trajectory": traj}
+    return {"joint_type": jt, "axis": out["axis"], "pivot": pivot, "handle": centroid + out["handle_offset"],
+            "trajectory": traj}
+
+
+@partial(jax.jit, static_argnames=("cfg",))
+def estimate_handle(params: dict, obs: coarse.Observation, cfg: GAPartNetConfig) -> Array:
+    """Batched: obs (leading B) -> the estimated handle (B, 3) camera frame (GAPartNet's own grasp point)."""
+    x, centroid = jax.vmap(lambda o: net_input(o, cfg))(obs)
+    return centroid + PartPoseNet(cfg).apply(params, x)["handle_offset"]
 
 
 def init_params(cfg: GAPartNetConfig, key: Array) -> dict:

@@ -38,7 +38,8 @@ class GAPartNetTask:
 
 
 class PartSamples(ArraySamples):
-    """x (N, S, S, 6), joint_type (N,), axis (N, 3), pivot_offset (N, 3); median travel per joint type."""
+    """x (N, S, S, 6), joint_type (N,), axis (N, 3), pivot_offset, handle_offset (N, 3); median travel per joint
+    type."""
 
     def __init__(self, arrays: dict[str, np.ndarray], travel: dict[str, float]) -> None:
         super().__init__(arrays)
@@ -59,7 +60,7 @@ def simulate_samples(num_scenes: int, views_per_scene: int, cfg: gapartnet.GAPar
     from envs.scene import SEG_PART
 
     tasks = tasks or ARTICULATED_TASKS
-    rows: dict[str, list] = {k: [] for k in ("x", "joint_type", "axis", "pivot_offset")}
+    rows: dict[str, list] = {k: [] for k in ("x", "joint_type", "axis", "pivot_offset", "handle_offset")}
     travel: dict[int, list[float]] = {0: [], 1: []}
     jobs = [(t, i) for i in range(num_scenes) for t in tasks]
     for tid, i in tqdm(jobs, desc="gapartnet data", disable=not progress):
@@ -84,6 +85,7 @@ def simulate_samples(num_scenes: int, views_per_scene: int, cfg: gapartnet.GAPar
             rows["joint_type"].append(lab.joint_type)
             rows["axis"].append(lab.axis)
             rows["pivot_offset"].append(lab.pivot - np.asarray(centroid[0]))
+            rows["handle_offset"].append(lab.handle - np.asarray(centroid[0]))
             travel[lab.joint_type].append(lab.travel)
     if not rows["x"]:
         raise ValueError("no training view showed the task part")

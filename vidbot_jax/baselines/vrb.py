@@ -178,6 +178,20 @@ def plan(params: dict, obs: coarse.Observation, contact: Array, key: Array, line
     return {"direction_2d": d2, "direction": d3, "normal": normal, "trajectory": traj}
 
 
+def heatmap_peak_contact(prob: Array, window: coarse.CropWindow, depth: Array, K: Array) -> Array:
+    """VRB's own contact (no standardisation): the contact heatmap's peak (S, S) over the crop pixels that lie in
+    the image with a depth (VRB has no object mask), lifted with the depth there -> (3,) camera frame, metres."""
+    from vidbot_jax import heatmaps
+
+    h, w = depth.shape
+    grid = coarse.crop_pixel_grid(window, prob.shape[0]).reshape(-1, 2)
+    inside = (grid[:, 0] >= -0.5) & (grid[:, 0] <= w - 0.5) & (grid[:, 1] >= -0.5) & (grid[:, 1] <= h - 0.5)
+    pix = jnp.round(grid).astype(jnp.int32)
+    z = depth[jnp.clip(pix[:, 1], 0, h - 1), jnp.clip(pix[:, 0], 0, w - 1)]  # nearest pixel: no depth blending
+    i = jnp.argmax(jnp.where(inside & (z > 0), prob.reshape(-1), -jnp.inf))
+    return heatmaps.lift(grid[i][None], z[i][None], K)[0]
+
+
 def init_params(cfg: VrbConfig, key: Array) -> dict:
     s = cfg.crop_size
     return DirectionNet(cfg).init(key, jnp.zeros((1, s, s, 3)), jnp.zeros((1, 384)))

@@ -1,0 +1,84 @@
+"""The robot-learning loop (envs/robot_learning.py): image-only validity signals, the buffer, resume, seeds."""
+
+import jax
+import numpy as np
+import pytest
+
+from envs import robot_learning as rl
+from envs.executor import Affordance, execute_cpu
+from envs.policies import oracle_affordance
+
+CFG = rl.LearningConfig(backend="cpu", episodes=4, replace_prob=1.0)
+
+
+@pytest.fixture(scope="module")
+def drawer():
+    return rl.make_environment("T06", 0, CFG)
+
+
+def test_visual_signals_accept_the_oracle_and_reject_standing_still(drawer):
+    gt = oracle_affordance(drawer.instance, drawer.cam_from_world)
+    r = execute_cpu(drawer.instance, gt, drawer.cam_from_world, record=True)
+    assert bool(r.success[0])
+    q_end = r.qpos[0, -1]
+    assert rl.judge(drawer, q_end, CFG)  # the goal image is matched
+    assert rl.judge(drawer, q_end, rl.LearningConfig(mode="explore"))  # and the scene changed
+    still = drawer.instance.initial_state()
+    assert not rl.judge(drawer, still, CFG)
+    assert not rl.judge(drawer, still, rl.LearningConfig(mode="explore"))
+    assert rl.mask_iou(drawer.initial_mask, drawer.goal_mask) < 0.5
+
+
+def _coin_policy(env, j, state, key, guided, cfg):
+    """Privileged test policy: unguided, the oracle's straight line or standing still at random (a coin flip);
+    guided, the buffer's first entry (the line it remembered)."""
+    gt = oracle_affordance(env.instance, env.cam_from_world, kind="line")
+    c = gt.contact[0]
+    if guided:
+        end = state.ends[j, 0]
+        s = np.linspace(0.0, 1.0, gt.trajectory.shape[1])[:, None]
+        return Affordance(gt.contact, gt.approach, (c + s * (end - c))[None].astype(np.float32))
+    if float(jax.random.uniform(key)) < 0.5:
+        return gt
+    return Affordance(gt.contact, gt.approach, np.repeat(c[None, None], gt.trajectory.shape[1], 1))
+
+
+def test_the_buffer_guides_later_episodes_and_a_run_resumes_exactly(tmp_path):
+    state, _ = rl.run_learning(_coin_policy, tasks="T06", seeds=(3,), cfg=CFG, progress=False)
+    assert state.episode == CFG.episodes and np.all(state.success >= 0)
+    first = int(np.argmax(state.valid[:, 0])) if state.valid[:, 0].any() else None
+    assert first is not None, "the coin policy found no valid interaction in 4 episodes"
+    assert np.all(state.guided[first + 1:, 0] == 1)  # replace_prob = 1: every later draw uses the buffer
+    assert np.all(state.success[first + 1:, 0] == 1)  # ... and the remembered line solves the drawer again
+    assert state.total[0] == state.valid[:, 0].sum()
+    # stop after 2 episodes, resume: the same result as the uninterrupted run
+    half, _ = rl.run_learning(_coin_policy, tasks="T06", seeds=(3,), cfg=CFG, out_dir=tmp_path, max_episodes=2,
+                              progress=False)
+    assert half.episode == 2 and np.all(half.success[2:] == -1)
+    full, _ = rl.run_learning(_coin_policy, tasks="T06", seeds=(3,), cfg=CFG, out_dir=tmp_path, progress=False)
+    for f in ("success", "valid", "guided", "total", "ends"):
+        np.testing.assert_array_equal(getattr(full, f), getattr(state, f))
+    with pytest.raises(ValueError, match="different run"):
+        rl.run_learning(_coin_policy, tasks="T06", seeds=(4,), cfg=CFG, out_dir=tmp_path, progress=False)
+
+
+def test_curves_average_over_tasks_per_seed():
+    st = rl.LearnerState.empty(4, rl.LearningConfig(episodes=3))
+    st.success[:] = np.array([[0, 0, 1, 0], [1, 0, 1, 1], [1, 1, 1, 1]], np.int8)  # 2 seeds x 2 tasks
+    st.guided[:] = np.array([[0, 0, 0, 0], [1, 0, 0, 1], [1, 1, 1, 1]], np.int8)
+    st = st.replace(episode=3)
+    c = rl.curves(st, 2, "goal")
+    np.testing.assert_allclose(c["success_rate"], [[0.0, 0.5, 1.0], [0.5, 1.0, 1.0]])
+    np.testing.assert_allclose(c["coincidental"], [[0.0, 0.5, 1.5], [0.5, 1.5, 2.5]])
+    np.testing.assert_allclose(c["zero_shot"], [0.0, 2 / 3])
+
+
+def test_bad_settings_are_rejected():
+    with pytest.raises(ValueError, match="mode"):
+        rl.LearningConfig(mode="reach")
+    with pytest.raises(ValueError, match="replace_prob"):
+        rl.LearningConfig(replace_prob=1.5)
+    with pytest.raises(ValueError, match="unknown learning policy"):
+        rl.run_learning("octo", tasks="T06", seeds=(0,), cfg=CFG)
+    with pytest.raises(ValueError, match="seeds"):
+        rl.run_learning("vrb", tasks="T06", seeds=(), cfg=CFG)
