@@ -6,7 +6,9 @@ program per task template, or plain MuJoCo), judges each outcome from images onl
 interactions it judged valid:
 
 - goal-reaching (``mode="goal"``): the agent also has an image of the object in its goal configuration; an
-  interaction is valid when the final image's part mask matches the goal image's (IoU >= ``goal_iou``).
+  interaction is valid when the final image's part mask is closer to the goal image's than to the initial
+  image's (a larger IoU) and overlaps the goal's by at least ``goal_iou`` (a nearest-image success classifier:
+  the goal image shows the task's goal DoF, beyond its success threshold for the hinged parts).
 - exploration (``mode="explore"``): no goal; an interaction is valid when it changed the scene,
   1 - IoU(final part mask, initial part mask) >= ``change_min``. Its *coincidental success* counts the
   interactions that happen to satisfy the task's success predicate.
@@ -53,7 +55,7 @@ class LearningConfig:
     min_buffer: int = 1  # valid interactions an environment needs before its buffer guides sampling
     replace_prob: float = 0.7  # probability that a draw is guided by the buffer once it may be
     buffer_size: int = 16  # per environment; the oldest entry is overwritten when full
-    goal_iou: float = 0.75  # goal reached: IoU of the final and the goal image's part masks
+    goal_iou: float = 0.2  # goal reached: final part mask nearer the goal image's than the initial's, IoU >= this
     change_min: float = 0.25  # exploration: 1 - IoU(final, initial part mask) of a valid interaction
     goal_jitter_m: float = 0.01  # std of the noise on buffer goal points
     vrb_direction_noise: float = 0.15  # std of the perturbation added to a buffer direction (unit vector)
@@ -156,7 +158,8 @@ def judge(env: Environment, final_qpos: np.ndarray, cfg: LearningConfig) -> bool
     """The agent's image-only validity signal for one interaction (module docstring)."""
     final = part_mask(env.instance, env.instance.views[cfg.view], final_qpos)
     if cfg.mode == "goal":
-        return mask_iou(final, env.goal_mask) >= cfg.goal_iou
+        to_goal = mask_iou(final, env.goal_mask)
+        return to_goal >= cfg.goal_iou and to_goal > mask_iou(final, env.initial_mask)
     return 1.0 - mask_iou(final, env.initial_mask) >= cfg.change_min
 
 

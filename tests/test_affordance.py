@@ -85,3 +85,23 @@ def test_config_for_instruction_uses_verb_preset():
     assert cfg.guidance_resolution == 128 and cfg.include_object_points and float(w.normal) == 10.0
     cfg, w = affordance.config_for_instruction("open the microwave", CFG)
     assert cfg.guidance_resolution == 32 and not cfg.include_object_points and float(w.normal) == 200.0
+
+
+def test_buffer_goal_points_replace_the_goal_candidates_of_j_goal(setup):
+    """Test-time guidance from a buffer (§4.5): the reported J_goal is measured to the given points where
+    ``use_goal_points`` is set, and the predicted goals' J_goal otherwise; wrong shapes are refused."""
+    obs, params, hand = setup
+    w = guidance.ARTICULATE.weights
+    g = affordance.num_goal_candidates(CFG)
+    target = np.asarray([0.3, -0.2, 0.6], np.float32)
+    pts = np.broadcast_to(target, (1, g, 3)).copy()
+    on = affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, goal_points=pts,
+                            use_goal_points=np.asarray([True]))
+    end = np.asarray(on.trajectories[0, :, -1])
+    np.testing.assert_allclose(np.asarray(on.costs["goal"][0]), np.sum((end - target) ** 2, -1), rtol=1e-4)
+    off = affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, goal_points=pts,
+                             use_goal_points=np.asarray([False]))
+    plain = affordance.predict(params, obs, hand, jax.random.key(4), w, CFG)
+    np.testing.assert_allclose(np.asarray(off.trajectories), np.asarray(plain.trajectories), atol=1e-6)
+    with pytest.raises(ValueError, match="goal_points must have shape"):
+        affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, goal_points=pts[:, :3])

@@ -66,3 +66,25 @@ def test_octo_trains_on_a_dataset_and_round_trips(tmp_path, tiny_dataset, head):
     assert std.shape == own.shape == (1, cfg.horizon, 3) and np.all(np.isfinite(np.asarray(own)))
     np.testing.assert_allclose(np.asarray(std[:, 0]), np.asarray(contact), atol=1e-6)  # standardised start
     np.testing.assert_allclose(np.asarray(std - std[:, :1]), np.asarray(own - own[:, :1]), atol=1e-5)  # same shape
+
+
+def test_octo_waypoints_express_the_hinge_arc_and_too_few_do_not():
+    """Octo's output (W waypoints resampled to H) can carry a curved trajectory: 16 waypoints of the true arc
+    open the hinged door (T04); 2 waypoints (a straight line, what the direction-vector baselines execute) slip."""
+    from envs.cameras import observe
+    from envs.executor import Affordance, execute_cpu
+    from envs.instance import build_task
+    from envs.policies import oracle_affordance
+
+    inst = build_task("T04", 0, "franka")
+    obs = observe(inst, 0)
+    gt = oracle_affordance(inst, obs.cam_from_world)
+    centroid = jnp.asarray(gt.contact[0]) + 0.1  # any reference point: targets are relative to it
+    results = {}
+    for w in (16, 2):
+        cfg = octo.OctoConfig(waypoints=w)
+        traj = centroid + octo.resample(octo.targets(jnp.asarray(gt.trajectory[0]), centroid, cfg), cfg.horizon)
+        aff = Affordance(gt.contact, gt.approach, np.asarray(traj)[None].astype(np.float32))
+        results[w] = execute_cpu(inst, aff, obs.cam_from_world)
+    assert bool(results[16].success[0])
+    assert not bool(results[2].success[0])
