@@ -63,8 +63,8 @@ PAPER_TABLE1_TASKS = {row: {**{f"T{i + 1:02d}": v for i, v in enumerate(vals[:13
                             "mean": vals[13]} for row, vals in _T1_ROWS.items()}
 PAPER_TABLE1 = {row: vals[13] for row, vals in _T1_ROWS.items()}
 # Our policy name -> its row in the paper's Table 1.
-POLICY_PAPER_ROW = {"vidbot": "vidbot", "vrb": "VRB", "octo": "Octo*", "where2act": "Where2Act", "gflow": "GFlow",
-                    "gapartnet": "GAPartNet"}
+POLICY_PAPER_ROW = {"vidbot": "vidbot", "vrb": "VRB", "octo": "Octo*", "octo-diffusion": "Octo*",
+                    "where2act": "Where2Act", "gflow": "GFlow", "gapartnet": "GAPartNet"}
 TABLE1_BASELINES = {k: v for k, v in PAPER_TABLE1.items() if k != "vidbot"}
 ABLATION_TASKS = ("T02", "T04", "T05", "T06", "T09", "T11")
 ABLATION_POLICIES = ("vidbot", "vidbot-V1", "vidbot-V2", "vidbot-V3", "vidbot-V4", "vidbot-V5")
