@@ -22,9 +22,9 @@ import jax
 import jax.numpy as jnp
 
 from vidbot_jax import coarse, geometry
+from vidbot_jax.baselines.crop import centred_crop_input
 from vidbot_jax.nn.conv2d import Encoder2D
 from vidbot_jax.nn.mlp import MLP
-from vidbot_jax.nn.sampling import bilinear_sample
 
 Array = jax.Array
 
@@ -65,15 +65,8 @@ class PartPoseNet(nn.Module):
 def net_input(obs: coarse.Observation, cfg: GAPartNetConfig) -> tuple[Array, Array]:
     """One observation -> (x (S, S, 6): masked normalised RGB + point map minus the object centroid, centroid
     (3,) camera frame)."""
-    rgb, window = coarse.contact_input(obs, cfg.contact_config)
-    grid = coarse.crop_pixel_grid(window, cfg.crop_size)
-    pts = geometry.backproject_depth(obs.depth, obs.K)
-    on = obs.mask & (obs.depth > 0)
-    w = on.astype(jnp.float32)[..., None]
-    centroid = jnp.sum(pts * w, (0, 1)) / jnp.maximum(jnp.sum(w), 1.0)
-    xyz = bilinear_sample(pts - centroid, grid, mode="constant", cval=0.0)
-    m = bilinear_sample(on.astype(jnp.float32), grid, mode="constant", cval=0.0) >= 0.5
-    return jnp.concatenate([rgb, jnp.where(m[..., None], xyz, 0.0)], -1), centroid
+    x, centroid, _ = centred_crop_input(obs, cfg.contact_config)
+    return x, centroid
 
 
 def loss_fn(params: dict, batch: dict, cfg: GAPartNetConfig) -> tuple[Array, dict]:

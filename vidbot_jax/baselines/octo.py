@@ -24,11 +24,11 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from vidbot_jax import coarse, diffusion, geometry
+from vidbot_jax import coarse, diffusion
+from vidbot_jax.baselines.crop import centred_crop_input
 from vidbot_jax.nn.conv2d import Encoder2D
 from vidbot_jax.nn.mlp import MLP
 from vidbot_jax.nn.positional import sinusoidal_2d
-from vidbot_jax.nn.sampling import bilinear_sample
 from vidbot_jax.nn.transformer import TransformerEncoder
 from vidbot_jax.nn.unet1d import sinusoidal_embedding
 
@@ -110,15 +110,8 @@ class OctoPolicy(nn.Module):
 def net_input(obs: coarse.Observation, cfg: OctoConfig) -> tuple[Array, Array]:
     """One observation -> (x (S, S, 6): masked normalised RGB crop + its point map minus the object centroid,
     centroid (3,) metres, camera frame)."""
-    rgb, window = coarse.contact_input(obs, cfg.contact_config)
-    grid = coarse.crop_pixel_grid(window, cfg.crop_size)
-    pts = geometry.backproject_depth(obs.depth, obs.K)
-    on = obs.mask & (obs.depth > 0)
-    w = on.astype(jnp.float32)[..., None]
-    centroid = jnp.sum(pts * w, (0, 1)) / jnp.maximum(jnp.sum(w), 1.0)
-    xyz = bilinear_sample(pts - centroid, grid, mode="constant", cval=0.0)
-    m = bilinear_sample(on.astype(jnp.float32), grid, mode="constant", cval=0.0) >= 0.5
-    return jnp.concatenate([rgb, jnp.where(m[..., None], xyz, 0.0)], -1), centroid
+    x, centroid, _ = centred_crop_input(obs, cfg.contact_config)
+    return x, centroid
 
 
 def resample(waypoints: Array, horizon: int) -> Array:

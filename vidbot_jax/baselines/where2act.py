@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 
 from vidbot_jax import coarse, geometry
+from vidbot_jax.baselines.crop import centred_crop_input
 from vidbot_jax.baselines.vrb import straight_line
 from vidbot_jax.guidance import _patch_normals
 from vidbot_jax.nn.conv2d import Decoder2D, Encoder2D
@@ -119,15 +120,8 @@ def init_params(cfg: Where2ActConfig, key: Array) -> dict:
 def net_input(obs: coarse.Observation, cfg: Where2ActConfig) -> tuple[Array, coarse.CropWindow]:
     """One observation -> (x (S, S, 6): masked normalised RGB + point map minus the part's centroid (metres,
     camera frame), the crop window (observation pixels <-> crop pixels))."""
-    rgb, window = coarse.contact_input(obs, cfg.contact_config)
-    grid = coarse.crop_pixel_grid(window, cfg.crop_size)
-    pts = geometry.backproject_depth(obs.depth, obs.K)
-    on = obs.mask & (obs.depth > 0)
-    w = on.astype(jnp.float32)[..., None]
-    centroid = jnp.sum(pts * w, (0, 1)) / jnp.maximum(jnp.sum(w), 1.0)
-    xyz = bilinear_sample(pts - centroid, grid, mode="constant", cval=0.0)
-    m = bilinear_sample(on.astype(jnp.float32), grid, mode="constant", cval=0.0) >= 0.5
-    return jnp.concatenate([rgb, jnp.where(m[..., None], xyz, 0.0)], -1), window
+    x, _, window = centred_crop_input(obs, cfg.contact_config)
+    return x, window
 
 
 def _balanced_bce(logits: Array, target: Array, weight: Array) -> Array:
