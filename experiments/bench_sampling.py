@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import time
 
 import jax
@@ -46,6 +47,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--guide-wrt", default="noisy")
     ap.add_argument("--collision", default="exact", help="exact | field (precomputed J_collide table)")
+    ap.add_argument("--unroll", type=int, default=1, help="denoising steps per compiled loop iteration")
     ap.add_argument("--small", action="store_true")
     args = ap.parse_args()
 
@@ -74,7 +76,8 @@ def main() -> None:
                                  goal[:1], contact[:1], contact[:1], jnp.ones((1,)))
     schedule = diffusion.cosine_schedule(steps)
     scfg = diffusion.SamplerConfig(num_samples=n, horizon=cfg.horizon, guide_wrt=args.guide_wrt,
-                                   cost_options=guidance.CostOptions(collision=args.collision))
+                                   cost_options=guidance.CostOptions(collision=args.collision),
+                                   scan_unroll=args.unroll)
     weights = guidance.ARTICULATE.weights
 
     def one(params, ctx, sc, c, g, key):
@@ -125,7 +128,8 @@ def main() -> None:
     dev = jax.devices()[0]
     print(json.dumps({"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
                       "date": time.strftime("%Y-%m-%d"), "dtype": args.dtype, "guide_wrt": args.guide_wrt,
-                      "collision": args.collision,
+                      "collision": args.collision, "unroll": args.unroll, "chunk": b,
+                      "xla_flags": os.environ.get("XLA_FLAGS", ""),
                       "num_samples": n, "steps": steps, "horizon": cfg.horizon, "guidance_tsdf": res_guide,
                       "gripper_points": n_hand, "params": fine.param_count(params),
                       "sampler": dataclasses.asdict(scfg) | {"cost_options": None}, **res}, indent=2))

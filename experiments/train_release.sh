@@ -15,6 +15,9 @@
 #       goal predictor took 128 s otherwise); the warm-up runs go to $OUT_ROOT/warm/
 #   VRB (1) VRB_STEPS (2000)   also train the VRB baseline's direction network (issue 8) -> $OUT_ROOT/vrb/release
 #   OCTO (1) OCTO_STEPS (2000)   also train the Octo baseline, both action heads -> $OUT_ROOT/octo{,_diffusion}/release
+#   INIT_FROM (empty)   a release folder (e.g. assets/checkpoints) whose goal/contact/fine parameters start the three
+#       runs (fine-tuning on this build's clips; use another SEED for new clips); WARMUP then re-warms the rate
+#   PYCOLMAP_FRACTION (0.05)   share of clips through real pycolmap (0: none, where the wheel is not installed)
 #   SMALL=1   tiny models (a CPU dry run of the whole script)
 # The three trainings run concurrently on the one GPU (each takes a share of its memory: the goal predictor at
 # 256x448 needs about 0.65 GB of activations per sample, so its batch is 32).
@@ -51,10 +54,11 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=false
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$OUT_ROOT/jax_cache}
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 hw_flag() { if [ -n "$1" ]; then echo "--resize-hw $1"; fi; }
+init_flag() { case $1 in goal|contact|fine) if [ -n "${INIT_FROM:-}" ]; then echo "--init-from $INIT_FROM"; fi ;; esac; }
 train() {  # model steps batch memory-fraction out-dir budget hw
   XLA_PYTHON_CLIENT_MEM_FRACTION=$4 $VIDBOT train "$1" --out-dir "$5" --data "$DATA" --steps "$2" \
     --batch-size "$3" --seed "$SEED" --warmup-steps "$WARMUP" --log-every 50 --checkpoint-every 100000 \
-    --time-budget-s "$6" $(hw_flag "$7") $SMALL_FLAG
+    --time-budget-s "$6" $(hw_flag "$7") $(init_flag "$1") $SMALL_FLAG
 }
 train_all() {  # out-root budget: the three trainings concurrently on the one GPU
   train goal "$GOAL_STEPS" "$COARSE_BATCH" 0.38 "$1/goal" "$2" "$GOAL_HW" > "$1/goal.log" 2>&1 & p1=$!
@@ -79,7 +83,7 @@ train_all() {  # out-root budget: the three trainings concurrently on the one GP
 
 t0=$(date +%s)
 $VIDBOT build-dataset --out-dir "$DATA" --num-clips "$CLIPS" --workers "$WORKERS" --seed "$SEED" --source demos \
-  --frames "$FRAMES" --height 256 --width 448 --colmap-first-octave 0 --colmap-features 1024 \
+  --frames "$FRAMES" --height 256 --width 448 --colmap-first-octave 0 --colmap-features 1024 --pycolmap-fraction "${PYCOLMAP_FRACTION:-0.05}" \
   --time-budget-s "$BUILD_BUDGET" > "$OUT_ROOT/build.log" 2>&1 & pb=$!
 if [ "$WARM_COMPILE" = "1" ]; then
   # The compiled step depends on the shapes and configs only (not on the data), so one shard is enough.
@@ -102,4 +106,4 @@ echo "{\"build_wall_s\": $((t1 - t0)), \"warm_wait_s\": $((t1b - t1)), \"train_w
 for m in goal contact fine; do tail -c 1500 "$OUT_ROOT/$m.log"; done
 if [ $status -ne 0 ]; then echo "a training run failed"; exit 1; fi
 $PYTHON experiments/make_release.py --goal "$OUT_ROOT/goal" --contact "$OUT_ROOT/contact" --fine "$OUT_ROOT/fine" \
-  --out "$OUT_ROOT/release" --dataset "$DATA" --note "experiments/train_release.sh CLIPS=$CLIPS FRAMES=$FRAMES"
+  --out "$OUT_ROOT/release" --dataset "$DATA" --note "experiments/train_release.sh CLIPS=$CLIPS FRAMES=$FRAMES SEED=$SEED INIT_FROM=${INIT_FROM:-}"

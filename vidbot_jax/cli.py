@@ -184,6 +184,9 @@ def train(
     size: str = typer.Option("default", help="default (the shipped sizes) | compact (CPU-scale models)."),
     image_hw: str = typer.Option("256x448", help="Synthetic image size HxW (with --synthetic)."),
     resize_hw: str = typer.Option(None, help="goal/contact: resize the dataset's images to HxW (CPU-scale runs)."),
+    init_from: str = typer.Option(None, help="goal/contact/fine: start from this release folder's parameters "
+                                             "(e.g. assets/checkpoints: fine-tune the shipped models on new "
+                                             "data); the optimiser and schedule start afresh."),
     coordinator: str = typer.Option(None, help="Multi-host: HOST:PORT of process 0 (jax.distributed)."),
     num_processes: int = typer.Option(None, help="Multi-host: number of processes (one per host)."),
     process_id: int = typer.Option(None, help="Multi-host: this process's index 0..N-1."),
@@ -210,12 +213,14 @@ def train(
                   learning_rate=learning_rate, warmup_steps=warmup_steps, log_every=log_every,
                   checkpoint_every=checkpoint_every, small=small, time_budget_s=time_budget_s, size=size)
     try:
+        if init_from is not None and model in BASELINE_TRAINERS:
+            raise ValueError(f"--init-from applies to goal, contact and fine (a release of ours); not to {model!r}")
         if model == "fine":
             from vidbot_jax.train.fine_cli import train_fine_main
 
             if data is None:
                 raise ValueError("the fine model trains on a dataset folder: give --data")
-            summary = train_fine_main(**common)
+            summary = train_fine_main(**common, init_from=init_from)
         elif model in BASELINE_TRAINERS:
             import importlib
 
@@ -233,7 +238,8 @@ def train(
                 return hw
 
             summary = train_coarse_main(model, synthetic=synthetic, image_hw=parse_hw(image_hw, "image_hw"),
-                                        resize_hw=parse_hw(resize_hw, "resize_hw") if resize_hw else None, **common)
+                                        resize_hw=parse_hw(resize_hw, "resize_hw") if resize_hw else None,
+                                        init_from=init_from, **common)
     except (ValueError, FileNotFoundError) as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e

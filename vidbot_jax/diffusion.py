@@ -144,8 +144,13 @@ class SamplerConfig:
     inpaint_start: bool = True
     clip_x0: bool = True
     cost_options: guidance.CostOptions = guidance.CostOptions()
+    # Denoising steps per iteration of the compiled loop: >1 trades compile time for fewer loop round trips
+    # (on a GPU each iteration of an XLA while loop costs a host-visible predicate check).
+    scan_unroll: int = 1
 
     def __post_init__(self):
+        if self.scan_unroll < 1:
+            raise ValueError(f"scan_unroll must be >= 1; got {self.scan_unroll}")
         if self.guide_wrt not in ("noisy", "clean"):
             raise ValueError(f"guide_wrt must be 'noisy' or 'clean'; got {self.guide_wrt!r}")
         if self.num_samples < 1 or self.horizon < 2:
@@ -238,7 +243,7 @@ def sample(
         x_prev = mean + jnp.where(k > 0, jnp.sqrt(var), 0.0) * z
         return pin(x_prev), None
 
-    x, _ = jax.lax.scan(step, pin(x), jnp.arange(num_steps - 1, -1, -1))
+    x, _ = jax.lax.scan(step, pin(x), jnp.arange(num_steps - 1, -1, -1), unroll=config.scan_unroll)
     traj = normalizer.unnormalize(x)
     total, terms = guidance.total_cost(traj, scene, weights, config.cost_options)
     return SampleOutput(trajectories=traj, total_cost=total, costs=terms)

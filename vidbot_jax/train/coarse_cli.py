@@ -25,6 +25,7 @@ from vidbot_jax.train import batches, checkpoint
 from vidbot_jax.train.coarse_step import CoarseTask
 from vidbot_jax.train.loop import fit, jsonable, train_config
 from vidbot_jax.train.optim import OptimConfig
+from vidbot_jax.train.warm_start import release_params
 
 
 def make_task(kind: str, image_hw: tuple[int, int], small: bool = False, size: str = "default") -> CoarseTask:
@@ -122,6 +123,7 @@ def train_coarse_main(
     time_budget_s: float | None = None,
     progress: bool = True,
     size: str = "default",
+    init_from: str | Path | None = None,
     resize_hw: tuple[int, int] | None = None,
 ) -> dict[str, Any]:
     """Trains the ``kind`` ("goal" | "contact") predictor; returns a summary (final metrics, paths, timings).
@@ -130,6 +132,8 @@ def train_coarse_main(
     the schedule still spans ``steps``. ``time_budget_s``: likewise stop (with a checkpoint) once the loop has
     run this long; a re-run resumes. ``image_hw`` only applies to synthetic data (a dataset brings its own size).
     ``data``: an ``.npz`` of samples (``batches`` layout) or a folder built by ``vidbot build-dataset``.
+    ``init_from``: a release folder (``pretrained.save_release``) whose ``kind`` parameters start a fresh run
+    (fine-tuning the shipped checkpoint on new data); the optimiser and the schedule start afresh.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -139,8 +143,10 @@ def train_coarse_main(
                        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
     config = {"task": jsonable(task), "train": jsonable(cfg), "data": data_meta, "num_samples": len(ds),
               "devices": [str(d) for d in jax.devices()]}
+    init = release_params(init_from, kind) if init_from is not None else None
+    config["init_from"] = None if init_from is None else str(init_from)
     result = fit(task, ds, cfg, out, config, resume=resume, stop_after=stop_after, time_budget_s=time_budget_s,
-                 progress=progress)
+                 progress=progress, init_params=init)
     state = result.pop("state")
     return {
         "kind": kind,

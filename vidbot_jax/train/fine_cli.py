@@ -25,6 +25,7 @@ from vidbot_jax.train.batches import ArraySamples
 from vidbot_jax.train.fine_step import FineBatch, FineTask
 from vidbot_jax.train.loop import fit, jsonable, train_config
 from vidbot_jax.train.optim import OptimConfig
+from vidbot_jax.train.warm_start import release_params
 
 
 class FineSamples(ArraySamples):
@@ -119,8 +120,10 @@ def train_fine_main(
     time_budget_s: float | None = None,
     progress: bool = True,
     size: str = "default",
+    init_from: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Trains the fine model on the dataset folder ``data``; returns a summary (as the coarse runs)."""
+    """Trains the fine model on the dataset folder ``data``; returns a summary (as the coarse runs).
+    ``init_from``: a release folder whose fine-model parameters start a fresh run (warm start)."""
     model_cfg = (small_fine_config() if small else compact_fine_config() if size == "compact"
                  else fine.FineConfig())
     task = FineTask(model=model_cfg, num_steps=num_steps)
@@ -129,8 +132,10 @@ def train_fine_main(
                        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
     config = {"task": jsonable(task), "train": jsonable(cfg), "data": {"data": str(data), "format": "dataset"},
               "num_samples": len(ds), "devices": [str(d) for d in jax.devices()]}
+    init = release_params(init_from, "fine") if init_from is not None else None
+    config["init_from"] = None if init_from is None else str(init_from)
     result = fit(task, ds, cfg, Path(out_dir), config, resume=resume, stop_after=stop_after,
-                 time_budget_s=time_budget_s, progress=progress)
+                 time_budget_s=time_budget_s, progress=progress, init_params=init)
     state = result.pop("state")
     return {"kind": "fine", "param_count": coarse.param_count(state.params), **result}
 

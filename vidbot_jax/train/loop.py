@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 
 from vidbot_jax.train import batches, checkpoint, sharding
 from vidbot_jax.train.coarse_step import TrainConfig, abstract_state, metrics_to_host, setup
+from vidbot_jax.train.warm_start import warm_start
 
 
 class Samples(Protocol):
@@ -72,12 +73,15 @@ def plot_losses(log: list[dict], path: Path) -> None:
 
 
 def fit(task, ds: Samples, cfg: TrainConfig, out: Path, config: dict[str, Any], *, resume: bool = True,
-        stop_after: int | None = None, time_budget_s: float | None = None, progress: bool = True) -> dict[str, Any]:
+        stop_after: int | None = None, time_budget_s: float | None = None, progress: bool = True,
+        init_params: Any = None) -> dict[str, Any]:
     """Trains ``task`` (``init_params`` / ``loss`` protocol) on ``ds`` for ``cfg.steps`` steps.
 
     ``config`` (JSON) must hold ``task`` and ``train`` entries: a resumed run checks them against the checkpoint's.
     ``stop_after`` / ``time_budget_s``: stop early with a checkpoint (a re-run resumes); the schedule still spans
-    ``cfg.steps``. Returns a summary with the final state under ``"state"``.
+    ``cfg.steps``. ``init_params``: start a fresh run from these parameters (a warm start, e.g. a shipped
+    release's) instead of ``task.init_params``; they must have the task's shapes. A resumed run ignores them (its
+    checkpoint already descends from them). Returns a summary with the final state under ``"state"``.
     """
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(config, indent=1))
@@ -93,8 +97,11 @@ def fit(task, ds: Samples, cfg: TrainConfig, out: Path, config: dict[str, Any], 
         if log_path.exists():  # drop log lines past the checkpoint: the resumed run writes them again
             kept = [ln for ln in log_path.read_text().splitlines() if ln and json.loads(ln)["step"] <= start]
             log_path.write_text("".join(k + "\n" for k in kept))
-    elif log_path.exists():
-        log_path.unlink()
+    else:
+        if log_path.exists():
+            log_path.unlink()
+        if init_params is not None:
+            state = warm_start(state, init_params, cfg, mesh)
     meta = {"task": config["task"], "train": config["train"]}
 
     position = int(state.data_position)
