@@ -106,8 +106,11 @@ def collect_trials(policy: str, tasks: str = "all", trials: int = 5, views="0,1,
 
 
 def run_trials(trials: list[Trial], backend: str = "mjx", cfg: ExecConfig = ExecConfig(),
-               parallel: bool = True) -> list[dict]:
-    """Executes trials; MJX groups them by template (one compiled program each, compiled concurrently)."""
+               parallel: bool = True, mesh=None) -> list[dict]:
+    """Executes trials; MJX groups them by template (one compiled program each, compiled concurrently).
+
+    ``mesh`` (MJX): split each template's rollouts (every task, view and trajectory of the sweep) over this 1-D
+    device mesh (``vidbot_jax.train.sharding.data_mesh()``: all devices of this host); None: one device."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
     results: list[dict | None] = [None] * len(trials)
@@ -135,7 +138,7 @@ def run_trials(trials: list[Trial], backend: str = "mjx", cfg: ExecConfig = Exec
             aff = Affordance(*[np.concatenate([getattr(trials[i].aff, f) for i in idxs])
                                for f in ("contact", "approach", "trajectory")])
             cams = np.stack([trials[i].cam_from_world for i in idxs])
-            return idxs, execute_mjx(batch, np.asarray(tix), aff, cams, cfg).to_numpy()
+            return idxs, execute_mjx(batch, np.asarray(tix), aff, cams, cfg, mesh=mesh).to_numpy()
 
         # templates compile independently: compile them concurrently (XLA releases the GIL while compiling)
         if parallel and len(groups) > 1:

@@ -40,11 +40,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
+from jax.sharding import Mesh
 from mujoco import mjx
 
 from envs import prims as P
 from envs.grippers import grasp_rotation
 from envs.instance import TaskArrays, TaskInstance
+from vidbot_jax.train import sharding
 
 H_DEFAULT = 80
 
@@ -248,11 +250,19 @@ class TemplateBatch:
             axes = axes.tree_replace({k: 0})
         return dataclasses.replace(self, model=m, model_axes=axes)
 
-    def gather(self, task_idx) -> tuple[mjx.Model, Any, TaskArrays]:
-        """Per-rollout model (batched leaves gathered by ``task_idx`` (B,)), in_axes, per-rollout arrays."""
+    def gather(self, task_idx, mesh: Mesh | None = None) -> tuple[mjx.Model, Any, TaskArrays]:
+        """Per-rollout model (batched leaves gathered by ``task_idx`` (B,)), in_axes, per-rollout arrays.
+
+        ``mesh``: a 1-D device mesh (``vidbot_jax.train.sharding.data_mesh``): per-rollout leaves are split along
+        the rollout axis over its devices (B must divide), shared leaves replicated. None: all on one device."""
         idx = jnp.asarray(task_idx)
         m = jax.tree_util.tree_map(lambda x, ax: x if ax is None else x[idx], self.model, self.model_axes)
         arrays = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx], self.arrays)
+        if mesh is not None:
+            split, rep = sharding.batch_sharding(mesh), sharding.replicated(mesh)
+            m = jax.tree_util.tree_map(lambda x, ax: jax.device_put(x, rep if ax is None else split), m,
+                                       self.model_axes)
+            return m, self.model_axes, jax.device_put(arrays, split)
         # commit every leaf to one device: jit keys its cache on committed-ness, and a mix (e.g. after
         # ``randomize``) would recompile the same program
         dev = jax.devices()[0]
@@ -409,7 +419,7 @@ def _exec_for(batch: TemplateBatch):
 
 
 def execute_mjx(batch: TemplateBatch, task_idx, aff: Affordance, cam_from_world, cfg: ExecConfig = ExecConfig(),
-                record: bool = False) -> RolloutResult:
+                record: bool = False, mesh: Mesh | None = None) -> RolloutResult:
     """Runs B rollouts under MJX (one jitted vmap(scan(mjx.step)) program per template).
 
     Args:
@@ -418,16 +428,31 @@ def execute_mjx(batch: TemplateBatch, task_idx, aff: Affordance, cam_from_world,
       aff: Affordance with leading dim B, camera frame (validate with ``validate_affordance`` first).
       cam_from_world: (B, 4, 4) per-rollout observation extrinsics.
       cfg: ExecConfig; record: also return qpos (B, T, nq).
+      mesh: split the rollouts over this 1-D device mesh (``sharding.data_mesh()``: every visible device of this
+        host); the batch is padded to a multiple of its size with copies of the last rollout, whose results are
+        dropped. Every rollout is independent, so the split program computes what the one-device program does.
 
     Returns: RolloutResult with leading dim B (jax arrays).
     """
     task_idx = np.asarray(task_idx, np.int32).reshape(-1)
-    m, axes, ta = batch.gather(task_idx)
     run = _exec_for(batch)
-    dev = jax.devices()[0]
-    args = (m, ta) + tuple(jax.device_put(jnp.asarray(x, jnp.float32), dev) for x in
-                           (aff.contact, aff.approach, aff.trajectory, cam_from_world))
     statics = dict(cfg=cfg, grip_body=batch.grip_body, grip_qadr=batch.grip_qadr, weld=batch.weld, record=record)
+    per_rollout = (aff.contact, aff.approach, aff.trajectory, cam_from_world)
+    if mesh is not None and mesh.devices.size > 1:
+        b = len(task_idx)
+        pad = -b % mesh.devices.size
+
+        def padded(x):
+            x = np.asarray(x)
+            return np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
+
+        m, axes, ta = batch.gather(padded(task_idx), mesh)
+        split = sharding.batch_sharding(mesh)
+        args = (m, ta) + tuple(jax.device_put(padded(np.asarray(x, np.float32)), split) for x in per_rollout)
+        return jax.tree_util.tree_map(lambda x: x[:b], run(*args, **statics))
+    m, axes, ta = batch.gather(task_idx)
+    dev = jax.devices()[0]
+    args = (m, ta) + tuple(jax.device_put(jnp.asarray(x, jnp.float32), dev) for x in per_rollout)
     folder = export_dir()
     if folder is None:
         return run(*args, **statics)

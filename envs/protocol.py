@@ -247,14 +247,15 @@ def collect_extended_trials(policy, tasks="all", views_per_task: int = 20, traje
 
 
 def run_chunked(trials: list[Trial], backend: str = "mjx", cfg: ExecConfig = ExecConfig(),
-                chunk: int | None = None) -> list[dict]:
-    """``run_trials`` with at most ``chunk`` rollouts per MJX call (None: one call per template).
+                chunk: int | None = None, mesh=None) -> list[dict]:
+    """``run_trials`` with at most ``chunk`` rollouts per MJX call (None: one call per template), each call split
+    over ``mesh``'s devices when one is given (see ``run_trials``).
 
     Each template's trials are cut into chunks of exactly ``chunk`` (the last one padded with copies of its last
     trial, whose results are dropped), so every template still compiles once.
     """
     if not chunk or backend != "mjx" or len(trials) <= chunk:
-        return run_trials(trials, backend, cfg)
+        return run_trials(trials, backend, cfg, mesh=mesh)
     results: list[dict | None] = [None] * len(trials)
     groups: dict[str, list[int]] = {}
     for i, t in enumerate(trials):
@@ -263,7 +264,7 @@ def run_chunked(trials: list[Trial], backend: str = "mjx", cfg: ExecConfig = Exe
         for s in range(0, len(idxs), chunk):
             part = idxs[s:s + chunk]
             batch = [trials[i] for i in part] + [trials[part[-1]]] * (chunk - len(part))
-            res = run_trials(batch, backend, cfg, parallel=False)
+            res = run_trials(batch, backend, cfg, parallel=False, mesh=mesh)
             for i, r in zip(part, res, strict=False):
                 results[i] = r
     return results

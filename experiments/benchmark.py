@@ -44,6 +44,8 @@ def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
     ap.add_argument("--no-render", action="store_true",
                     help="blank images (camera parameters only): privileged policies (oracle/line/still) only")
     ap.add_argument("--chunk", type=int, default=0, help="MJX: at most this many rollouts per call (0: all)")
+    ap.add_argument("--devices", type=int, default=0,
+                    help="MJX: split the rollouts over this many local devices (0: all visible; 1: one device)")
     ap.add_argument("--checkpoint", default=None, help="release folder for learned policies")
 
 
@@ -51,7 +53,7 @@ def protocol_config(args) -> dict:
     from envs.protocol import INSTANCE_STRIDE
 
     return {"tasks": args.tasks, "gripper": args.gripper, "backend": args.backend, "seed": args.seed,
-            "render": not args.no_render, "chunk": args.chunk,
+            "render": not args.no_render, "chunk": args.chunk, "devices": len(sweep_devices(args)),
             "paper": {"trials": args.trials, "views": args.views},
             "extended": {"views_per_task": args.views_per_task, "instances": args.instances,
                          "trajectories": args.trajectories,
@@ -74,16 +76,30 @@ def collect_all(policies: list[str], protocols: list[str], args) -> tuple[dict, 
     return out, secs
 
 
+def sweep_devices(args) -> list:
+    """The local devices the MJX rollouts are split over (``--devices``); ValueError if more than exist."""
+    import jax
+
+    local = jax.local_devices()
+    n = args.devices or len(local)
+    if n < 1 or n > len(local):
+        raise ValueError(f"--devices must be 0 (all) or 1..{len(local)} (the visible devices); got {args.devices}")
+    return local[:n] if args.backend == "mjx" else local[:1]
+
+
 def execute_all(groups: dict, args) -> dict:
     """Executes every group's trials in one ``run_chunked`` call; -> {group: results}."""
     from envs.executor import ExecConfig
     from envs.protocol import run_chunked
+    from vidbot_jax.train.sharding import data_mesh
 
     flat, spans = [], {}
     for g, tr in groups.items():
         spans[g] = (len(flat), len(flat) + len(tr))
         flat += tr
-    res = run_chunked(flat, args.backend, ExecConfig(), chunk=args.chunk or None)
+    devices = sweep_devices(args)
+    mesh = data_mesh(devices) if len(devices) > 1 else None
+    res = run_chunked(flat, args.backend, ExecConfig(), chunk=args.chunk or None, mesh=mesh)
     return {g: res[a:b] for g, (a, b) in spans.items()}
 
 
