@@ -37,9 +37,10 @@ def _median_ms(ts: list[float]) -> float:
     return float(np.median(ts) * 1e3)
 
 
-def bench_train(task: CoarseTask, ds: batches.CoarseDataset, batch: int, repeats: int) -> dict:
+def bench_train(task: CoarseTask, ds: batches.CoarseDataset, batch: int, repeats: int, mesh=None) -> dict:
+    """``mesh``: the devices the step is split over (default: all visible)."""
     cfg = TrainConfig(batch_size=batch, steps=repeats + 1, optim=OptimConfig(warmup_steps=1, total_steps=10_000))
-    mesh, state, step = setup(task, cfg)
+    mesh, state, step = setup(task, cfg, mesh)
     rng = np.random.default_rng(0)
     host = [ds.batch(rng.integers(0, len(ds), batch)) for _ in range(3)]
     dev = [sharding.shard_batch(b, mesh) for b in host]
