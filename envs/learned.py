@@ -20,6 +20,7 @@ import os
 import threading
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from envs.executor import Affordance
@@ -104,6 +105,40 @@ def predict_observations(observations, key, *, ablation: str = "full", gripper: 
     batch = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *rows)
     return affordance.predict(params, batch, hand_points(gripper, cfg.hand_points), key, weights, cfg,
                               goal_points=goal_points, use_goal_points=use_goal_points)
+
+
+def predict_rows(observations, keys, *, gripper: str = "franka", checkpoint: str | None = None, base_config=None,
+                 goal_points=None, use_goal_points=None):
+    """``predict_observations`` for several observations sharing an instruction in ONE vmapped call, row j
+    drawing with its own ``keys[j]`` exactly as ``predict_observations([observations[j]], keys[j], ...)`` does
+    (so a row's result depends on its key only, not on the rows beside it). ``keys`` (B,) PRNG keys;
+    ``goal_points`` (B, G, 3) / ``use_goal_points`` (B,) as there. -> Affordance with leading axis B."""
+    from vidbot_jax import affordance
+
+    instructions = {o.instruction for o in observations}
+    if len(instructions) != 1:
+        raise ValueError(f"observations must share one instruction; got {sorted(instructions)}")
+    keys = jnp.asarray(keys)
+    if keys.shape[0] != len(observations):
+        raise ValueError(f"keys needs one key per observation ({len(observations)}); got shape {keys.shape}")
+    cfg, params, _ = load_model(checkpoint)
+    if base_config is not None:
+        cfg = dataclasses.replace(base_config, goal=cfg.goal, contact=cfg.contact, fine=cfg.fine)
+    cfg, weights = affordance.config_for_instruction(observations[0].instruction, cfg)
+    rows = [model_observation(o, cfg.goal) for o in observations]  # each with a leading axis of 1
+    batch = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *rows)
+    hand = hand_points(gripper, cfg.hand_points)
+    b = len(observations)
+    if goal_points is None:
+        out = jax.vmap(lambda o, k: affordance.predict(params, o, hand, k, weights, cfg))(batch, keys)
+    else:
+        use = np.ones((b,), bool) if use_goal_points is None else np.asarray(use_goal_points, bool)
+        if not np.all(np.isfinite(np.asarray(goal_points))):  # checked here: predict cannot see inside vmap
+            raise ValueError("goal_points contains NaN or inf values")
+        gp = jnp.asarray(goal_points, jnp.float32)[:, None]
+        out = jax.vmap(lambda o, k, g, u: affordance.predict(params, o, hand, k, weights, cfg, goal_points=g,
+                                                             use_goal_points=u))(batch, keys, gp, use[:, None])
+    return jax.tree.map(lambda a: a[:, 0], out)
 
 
 def to_env_affordance(aff, top_k: int = 1) -> Affordance:

@@ -176,24 +176,35 @@ def _buffer_goal_points(state: LearnerState, j: int, key, g: int, jitter: float)
     return (state.ends[j, idx] + noise).astype(np.float32)
 
 
+def _vidbot_draws(observations: list, js: list[int], state: LearnerState, keys: list, guided: list[bool],
+                  cfg: LearningConfig) -> list[Affordance]:
+    """VidBot's affordances for environments ``js`` (their ``observations`` share one task, so one
+    instruction) in ONE vmapped ``predict`` call; each draws with its own key exactly as alone
+    (``envs.learned.predict_rows``)."""
+    from envs.learned import load_model, predict_rows, to_env_affordance
+    from vidbot_jax import affordance
+    from vidbot_jax.infer import reduced_config
+
+    base = reduced_config(load_model(None)[0], num_samples=cfg.num_samples, collision=cfg.collision)
+    g = affordance.num_goal_candidates(base)
+    k_buffer, k_policy = zip(*[jax.random.split(k) for k in keys], strict=True)
+    # Always pass goal points (zeros when unguided) so that both cases run one compiled program.
+    pts = np.stack([_buffer_goal_points(state, j, kb, g, cfg.goal_jitter_m) if gd else np.zeros((g, 3), np.float32)
+                    for j, kb, gd in zip(js, k_buffer, guided, strict=True)])
+    aff = predict_rows(observations, jax.numpy.stack(k_policy), gripper=cfg.gripper,
+                       base_config=base, goal_points=pts, use_goal_points=np.asarray(guided, bool))
+    out = to_env_affordance(aff, 1)
+    return [Affordance(contact=out.contact[i:i + 1], approach=out.approach[i:i + 1],
+                       trajectory=out.trajectory[i:i + 1]) for i in range(len(js))]
+
+
 def propose(policy: str, env: Environment, j: int, state: LearnerState, key, guided: bool,
             cfg: LearningConfig) -> Affordance:
     """One affordance (leading dim 1, camera frame) for environment ``j``; ``guided``: use the buffer."""
     k_buffer, k_policy = jax.random.split(key)
     obs = env.observation
     if policy == "vidbot":
-        from envs.learned import load_model, predict_observations, to_env_affordance
-        from vidbot_jax import affordance
-        from vidbot_jax.infer import reduced_config
-
-        base = reduced_config(load_model(None)[0], num_samples=cfg.num_samples, collision=cfg.collision)
-        g = affordance.num_goal_candidates(base)
-        # Always pass goal points (zeros when unguided) so that both cases run one compiled program.
-        pts = (_buffer_goal_points(state, j, k_buffer, g, cfg.goal_jitter_m) if guided
-               else np.zeros((g, 3), np.float32))
-        aff = predict_observations([obs], k_policy, gripper=cfg.gripper, base_config=base,
-                                   goal_points=pts[None], use_goal_points=np.asarray([guided]))
-        return to_env_affordance(aff, 1)
+        return _vidbot_draws([obs], [j], state, [key], [guided], cfg)[0]
     if policy == "vrb":
         from envs.baselines import standard_contacts, vrb_affordances
         from vidbot_jax.baselines import vrb
@@ -326,13 +337,23 @@ def run_learning(policy, tasks=ABLATION_TASKS, seeds=(0, 1, 2, 3, 4), cfg: Learn
     stop = cfg.episodes if max_episodes is None else min(cfg.episodes, state.episode + max_episodes)
     bar = tqdm(range(state.episode, stop), desc=f"{name} {cfg.mode}", disable=not progress)
     for ep in bar:
-        affs, guided = [], np.zeros((len(envs),), bool)
+        guided, draw_keys = np.zeros((len(envs),), bool), []
         for j, env in enumerate(envs):
             key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(env.seed), ep), task_ids.index(env.task_id))
             k_guide, k_draw = jax.random.split(key)
             may = state.buffer_count()[j] >= cfg.min_buffer
             guided[j] = bool(may and float(jax.random.uniform(k_guide)) < cfg.replace_prob)
-            affs.append(draw(env, j, state, k_draw, bool(guided[j]), cfg))
+            draw_keys.append(k_draw)
+        if policy == "vidbot":  # one vmapped predict per task (the seeds' environments share its instruction)
+            affs: list = [None] * len(envs)
+            for t in task_ids:
+                js = [j for j, e in enumerate(envs) if e.task_id == t]
+                for j, a in zip(js, _vidbot_draws([envs[j].observation for j in js], js, state,
+                                                  [draw_keys[j] for j in js], [bool(guided[j]) for j in js], cfg),
+                                strict=True):
+                    affs[j] = a
+        else:
+            affs = [draw(env, j, state, draw_keys[j], bool(guided[j]), cfg) for j, env in enumerate(envs)]
         success, final = execute(affs)
         valid = np.asarray([judge(env, q, cfg) for env, q in zip(envs, final, strict=True)])
         for j in np.nonzero(valid)[0]:

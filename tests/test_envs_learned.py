@@ -1,0 +1,43 @@
+"""envs.learned: the batched, per-row-keyed prediction the robot-learning loop uses gives each row exactly what it
+would get alone."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from envs import learned
+from envs.cameras import observe
+from envs.instance import build_task
+from vidbot_jax import affordance
+from vidbot_jax.infer import reduced_config
+
+
+@pytest.fixture(autouse=True)
+def _no_persistent_cache(monkeypatch):
+    monkeypatch.setenv("VIDBOT_JAX_CACHE", "off")
+
+
+def test_predict_rows_draws_each_row_as_it_would_alone(tmp_path):
+    from test_infer import make_tiny_release
+
+    rel = str(make_tiny_release(tmp_path / "release"))
+    cfg = learned.load_model(rel)[0]
+    base = dataclasses.replace(reduced_config(cfg, num_samples=2, collision="field", hand_points=32), num_steps=3)
+    obs = [observe(build_task("T06", s, "franka"), 0) for s in (0, 1)]
+    keys = jax.numpy.stack([jax.random.PRNGKey(7), jax.random.PRNGKey(8)])
+    g = affordance.num_goal_candidates(base)
+    pts = (np.random.default_rng(0).normal(size=(2, g, 3)) * 0.05 + [0.0, 0.0, 1.0]).astype(np.float32)
+    use = np.array([True, False])
+    rows = learned.predict_rows(obs, keys, checkpoint=rel, base_config=base, goal_points=pts, use_goal_points=use)
+    assert rows.trajectories.shape[0] == 2
+    for j in range(2):
+        alone = learned.predict_observations([obs[j]], keys[j], checkpoint=rel, base_config=base,
+                                             goal_points=pts[j:j + 1], use_goal_points=use[j:j + 1])
+        np.testing.assert_allclose(np.asarray(rows.trajectories[j]), np.asarray(alone.trajectories[0]), atol=2e-4)
+        np.testing.assert_allclose(np.asarray(rows.contact[j]), np.asarray(alone.contact[0]), atol=2e-4)
+    with pytest.raises(ValueError, match="one key per observation"):
+        learned.predict_rows(obs, keys[:1], checkpoint=rel, base_config=base)
+    with pytest.raises(ValueError, match="NaN"):
+        learned.predict_rows(obs, keys, checkpoint=rel, base_config=base, goal_points=pts * np.nan)
