@@ -28,7 +28,8 @@ for c in $CONFIGS; do
     *) echo "unknown configuration $c" >&2; exit 2 ;;
   esac
   t0=$(date +%s)
-  XLA_FLAGS="${XLA_FLAGS:-} $flags" timeout "$LIMIT" $PYTHON experiments/bench_sampling.py --repeats "$REPEATS" \
+  xla="${XLA_FLAGS:-}${flags:+ $flags}"  # XLA refuses an XLA_FLAGS of blanks (it reads it as a file name)
+  env ${xla:+XLA_FLAGS="$xla"} timeout "$LIMIT" $PYTHON experiments/bench_sampling.py --repeats "$REPEATS" \
     --dtype bfloat16 --collision field "${extra[@]}" > "$OUT/$c.json" 2> "$OUT/$c.err"
   rc=$?
   $PYTHON - "$c" "$rc" "$(($(date +%s) - t0))" "$OUT/$c.json" >> "$OUT/sweep.jsonl" <<'PY'
