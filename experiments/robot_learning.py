@@ -5,9 +5,14 @@ sampling, for our model and the VRB baseline, on the 6 ablation tasks, over seve
 
 Writes, per (mode, policy), ``<out>/<mode>_<policy>/state.npz`` (the resumable loop state: re-running the same
 command continues an interrupted run), and ``<out>/robot_learning.json`` (per-seed curves, means, spreads,
-zero-shot levels) and ``<out>/robot_learning.png`` ((a) goal-reaching success rate, (b) exploration's
-cumulative coincidental successes per environment; mean and one standard deviation over seeds; dashed: the
-zero-shot level, the success rate of the draws the buffer did not guide).
+zero-shot curves) and ``<out>/robot_learning.png`` ((a) goal-reaching success rate, (b) exploration's
+cumulative coincidental successes per environment; mean and one standard deviation over seeds; dashed: zero-shot).
+
+Zero-shot is a paired control: the same loop with the buffer never used (``replace_prob = 0``, in
+``<out>/control_<policy>/``), so every environment and episode draws with the same key as in the guided runs and
+the difference between the curves is what the buffer did. (The success of the unguided draws inside a guided
+run is not a fair level: the draws left unguided late are those of environments with an empty buffer, the hard
+ones; it is reported as ``unguided_draw_success`` only.) ``--no-control`` skips the control runs.
 """
 
 from __future__ import annotations
@@ -24,19 +29,31 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def summarise(curves: dict, episodes: int) -> dict:
+def summarise(curves: dict, episodes: int, control: dict | None = None) -> dict:
+    """Per-seed curves, their mean/std over seeds, and the late (second-half) success; with ``control`` (the
+    zero-shot run's curves), the zero-shot curves and the late gain over them, paired by seed."""
     rate, coin = curves["success_rate"], curves["coincidental"]
     n = rate.shape[1]
     late = slice(n // 2, n)  # the second half of the episodes: after the buffer has had time to fill
-    return {
+    out = {
         "episodes_run": int(n), "episodes": episodes,
         "success_rate_per_seed": rate.tolist(), "coincidental_per_seed": coin.tolist(),
         "success_rate_mean": rate.mean(0).tolist(), "success_rate_std": rate.std(0).tolist(),
         "coincidental_mean": coin.mean(0).tolist(), "coincidental_std": coin.std(0).tolist(),
-        "zero_shot_per_seed": curves["zero_shot"].tolist(), "zero_shot_mean": float(np.nanmean(curves["zero_shot"])),
+        "unguided_draw_success_per_seed": curves["zero_shot"].tolist(),
         "late_success_rate_per_seed": rate[:, late].mean(1).tolist(),
         "late_success_rate_mean": float(rate[:, late].mean()),
     }
+    if control is not None:
+        zr, zc = control["success_rate"][:, :n], control["coincidental"][:, :n]
+        gain = rate[:, late].mean(1) - zr[:, late].mean(1)
+        out.update({
+            "zero_shot_success_rate_mean": zr.mean(0).tolist(), "zero_shot_coincidental_mean": zc.mean(0).tolist(),
+            "zero_shot_late_success_rate_mean": float(zr[:, late].mean()),
+            "late_gain_over_zero_shot_per_seed": gain.tolist(), "late_gain_over_zero_shot_mean": float(gain.mean()),
+            "final_coincidental_gain_over_zero_shot_mean": float((coin[:, -1] - zc[:, -1]).mean()),
+        })
+    return out
 
 
 def plot(results: dict, path: Path) -> None:
@@ -55,9 +72,9 @@ def plot(results: dict, path: Path) -> None:
             color = f"C{i}"
             ax.plot(x, m, color=color, label=policy)
             ax.fill_between(x, m - s, m + s, color=color, alpha=0.2)
-            zero = r["zero_shot_mean"]
-            ax.plot(x, zero * (x if key == "coincidental" else np.ones_like(x)), "--", color=color, alpha=0.7,
-                    label=f"{policy} zero-shot")
+            zero = r.get(f"zero_shot_{key}_mean")
+            if zero is not None:
+                ax.plot(x, np.asarray(zero), "--", color=color, alpha=0.7, label=f"{policy} zero-shot")
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("episode")
         ax.grid(alpha=0.3)
@@ -82,6 +99,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--backend", default=LearningConfig.backend, choices=("mjx", "cpu"))
     ap.add_argument("--max-episodes", type=int, default=None, help="stop after this many episodes per run "
                                                                    "(re-run to resume)")
+    ap.add_argument("--no-control", action="store_true", help="skip the zero-shot control runs (replace_prob 0)")
     ap.add_argument("--out-dir", default="results/robot_learning")
     args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
@@ -89,22 +107,41 @@ def main(argv=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     results: dict = {}
     timing: dict = {}
+
+    def run(policy: str, mode: str, replace_prob: float, name: str):
+        cfg = LearningConfig(mode=mode, episodes=args.episodes, replace_prob=replace_prob,
+                             num_samples=args.num_samples, backend=args.backend)
+        t0 = time.time()
+        state, _ = run_learning(policy, tasks=args.tasks, seeds=seeds, cfg=cfg, out_dir=out / name,
+                                max_episodes=args.max_episodes)
+        timing[name] = round(time.time() - t0, 1)
+        return cfg, state
+
+    policies = args.policies.split(",")
+    controls = {}
+    if not args.no_control:  # the draws of a never-guided run do not depend on the mode: one control per policy
+        for policy in policies:
+            _, state = run(policy, "goal", 0.0, f"control_{policy}")
+            controls[policy] = curves(state, len(seeds), "goal")
     for mode in args.modes.split(","):
-        for policy in args.policies.split(","):
-            cfg = LearningConfig(mode=mode, episodes=args.episodes, replace_prob=args.replace_prob,
-                                 num_samples=args.num_samples, backend=args.backend)
-            t0 = time.time()
-            state, _ = run_learning(policy, tasks=args.tasks, seeds=seeds, cfg=cfg, out_dir=out / f"{mode}_{policy}",
-                                    max_episodes=args.max_episodes)
-            timing[f"{mode}_{policy}"] = round(time.time() - t0, 1)
-            results.setdefault(mode, {})[policy] = {**summarise(curves(state, len(seeds), mode), cfg.episodes),
-                                                    "config": dataclasses.asdict(cfg)}
+        for policy in policies:
+            cfg, state = run(policy, mode, args.replace_prob, f"{mode}_{policy}")
+            results.setdefault(mode, {})[policy] = {
+                **summarise(curves(state, len(seeds), mode), cfg.episodes, controls.get(policy)),
+                "config": dataclasses.asdict(cfg)}
     report = {"tasks": args.tasks.split(","), "seeds": seeds, "results": results, "timing_s": timing}
     (out / "robot_learning.json").write_text(json.dumps(report, indent=1))
     plot(results, out / "robot_learning.png")
-    brief = {m: {p: {"late_success": round(r["late_success_rate_mean"], 3), "zero_shot": round(r["zero_shot_mean"], 3),
-                     "final_coincidental": round(r["coincidental_mean"][-1], 3) if r["coincidental_mean"] else None}
-                 for p, r in d.items()} for m, d in results.items()}
+    def brief_of(r: dict) -> dict:
+        b = {"late_success": round(r["late_success_rate_mean"], 3),
+             "final_coincidental": round(r["coincidental_mean"][-1], 3) if r["coincidental_mean"] else None}
+        if "zero_shot_late_success_rate_mean" in r:
+            b.update(zero_shot_late_success=round(r["zero_shot_late_success_rate_mean"], 3),
+                     zero_shot_final_coincidental=round(r["zero_shot_coincidental_mean"][-1], 3),
+                     late_gain=round(r["late_gain_over_zero_shot_mean"], 3))
+        return b
+
+    brief = {m: {p: brief_of(r) for p, r in d.items()} for m, d in results.items()}
     print(json.dumps({"summary": brief, "timing_s": timing, "out_dir": str(out)}, indent=1))
     return report
 
