@@ -84,9 +84,13 @@ def collect_trials(policy: str, tasks: str = "all", trials: int = 5, views="0,1,
     vlist = parse_views(views)
     root = jax.random.PRNGKey(seed)
     out = []
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(specs) * len(vlist), desc=f"observe + {policy}", unit="view", mininterval=2.0)
     for ti, spec in enumerate(specs):
         inst = build_task(spec.task_id, seed, gripper)
         for v in vlist:
+            bar.update(1)
             obs = observe(inst, v) if render else blank_observation(inst, v)
             view_key = jax.random.fold_in(jax.random.fold_in(root, ti), v)
             if getattr(pol, "batched_trials", False):
@@ -102,6 +106,7 @@ def collect_trials(policy: str, tasks: str = "all", trials: int = 5, views="0,1,
                 aff = validate_affordance(pol(obs, inst, key), obs.K, obs.shape)[0:1]
                 out.append(Trial(spec.task_id, v, k, [int(x) for x in np.asarray(key).ravel()], inst, aff,
                                  np.asarray(obs.cam_from_world)))
+    bar.close()
     return out
 
 

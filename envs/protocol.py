@@ -197,9 +197,13 @@ def collect_extended_trials(policy, tasks="all", views_per_task: int = 20, traje
     batched = getattr(pol, "batched_trials", False)
     root = jax.random.PRNGKey(seed)
     out: list[ExtendedTrial] = []
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(specs) * len(seeds), desc=f"observe + {policy}", unit="instance", mininterval=2.0)
     for spec in specs:
         tnum = int(spec.task_id[1:])
         for i, iseed in enumerate(seeds):
+            bar.update(1)
             inst = build_task(spec.task_id, iseed, gripper)
             views = list(draw_views(inst, views_per_task))
             obs_all = [observe(inst, view) if render else blank_view_observation(inst, view) for view, _ in views]
@@ -243,6 +247,7 @@ def collect_extended_trials(policy, tasks="all", views_per_task: int = 20, traje
                         task_id=spec.task_id, view=-1, trial=r, key=k, instance=inst, aff=aff,
                         cam_from_world=cam, instance_index=i, instance_seed=iseed, view_index=j, rank=r,
                         camera=view.to_json(), view_rng=[tnum, iseed, VIEW_STREAM], view_attempts=attempts))
+    bar.close()
     return out
 
 

@@ -41,7 +41,7 @@ CKPT_FLAG=""
 if [ -n "${CHECKPOINT:-}" ]; then CKPT_FLAG="--checkpoint $CHECKPOINT"; fi
 for s in $STEPS; do
   case $s in
-    table1_paper) step table1_paper "${LIMIT_TABLE1:-150}" $PYTHON experiments/benchmark.py --policy vidbot \
+    table1_paper) step table1_paper "${LIMIT_TABLE1:-300}" $PYTHON experiments/benchmark.py --policy vidbot \
       --protocol paper --views "${PAPER_VIEWS:-0,1,2}" --out-dir "$OUT/table1_paper" $CKPT_FLAG ;;
     table2_paper) step table2_paper "${LIMIT_TABLE2:-170}" $PYTHON experiments/ablation.py --protocol paper \
       --out-dir "$OUT/table2_paper" $CKPT_FLAG ;;
