@@ -67,16 +67,31 @@ def model_observation(observation, goal_cfg, text_encoder=None):
                                    text_encoder=text_encoder)
 
 
-def predict_observation(observation, key, *, trials: int = 1, ablation: str = "full", gripper: str = "franka",
-                        checkpoint: str | None = None, base_config=None):
-    """-> ``vidbot_jax.affordance.Affordance`` with leading axis ``trials`` for one envs observation."""
+def _model_for(instruction: str, checkpoint: str | None, base_config, ablation: str):
+    """-> (config, params, weights): the release (sampler settings from ``base_config`` where given, the
+    release's own goal/contact/fine parts), the ablation, and the instruction's verb preset."""
     from vidbot_jax import affordance
 
     cfg, params, _ = load_model(checkpoint)
     if base_config is not None:
         cfg = dataclasses.replace(base_config, goal=cfg.goal, contact=cfg.contact, fine=cfg.fine)
-    cfg = dataclasses.replace(cfg, ablation=ablation)
-    cfg, weights = affordance.config_for_instruction(observation.instruction, cfg)
+    cfg, weights = affordance.config_for_instruction(instruction, dataclasses.replace(cfg, ablation=ablation))
+    return cfg, params, weights
+
+
+def _shared_instruction(observations) -> str:
+    instructions = {o.instruction for o in observations}
+    if len(instructions) != 1:
+        raise ValueError(f"observations must share one instruction; got {sorted(instructions)}")
+    return instructions.pop()
+
+
+def predict_observation(observation, key, *, trials: int = 1, ablation: str = "full", gripper: str = "franka",
+                        checkpoint: str | None = None, base_config=None):
+    """-> ``vidbot_jax.affordance.Affordance`` with leading axis ``trials`` for one envs observation."""
+    from vidbot_jax import affordance
+
+    cfg, params, weights = _model_for(observation.instruction, checkpoint, base_config, ablation)
     obs = model_observation(observation, cfg.goal)
     batch = jax.tree.map(lambda a: np.repeat(np.asarray(a), trials, axis=0), obs)
     hands = hand_points(gripper, cfg.hand_points)
@@ -93,38 +108,26 @@ def predict_observations(observations, key, *, ablation: str = "full", gripper: 
     predicted ones (``vidbot_jax.affordance.predict``)."""
     from vidbot_jax import affordance
 
-    instructions = {o.instruction for o in observations}
-    if len(instructions) != 1:
-        raise ValueError(f"observations must share one instruction; got {sorted(instructions)}")
-    cfg, params, _ = load_model(checkpoint)
-    if base_config is not None:
-        cfg = dataclasses.replace(base_config, goal=cfg.goal, contact=cfg.contact, fine=cfg.fine)
-    cfg = dataclasses.replace(cfg, ablation=ablation)
-    cfg, weights = affordance.config_for_instruction(observations[0].instruction, cfg)
+    cfg, params, weights = _model_for(_shared_instruction(observations), checkpoint, base_config, ablation)
     rows = [model_observation(o, cfg.goal) for o in observations]
     batch = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *rows)
     return affordance.predict(params, batch, hand_points(gripper, cfg.hand_points), key, weights, cfg,
                               goal_points=goal_points, use_goal_points=use_goal_points)
 
 
-def predict_rows(observations, keys, *, gripper: str = "franka", checkpoint: str | None = None, base_config=None,
-                 goal_points=None, use_goal_points=None):
+def predict_rows(observations, keys, *, ablation: str = "full", gripper: str = "franka",
+                 checkpoint: str | None = None, base_config=None, goal_points=None, use_goal_points=None):
     """``predict_observations`` for several observations sharing an instruction in ONE vmapped call, row j
     drawing with its own ``keys[j]`` exactly as ``predict_observations([observations[j]], keys[j], ...)`` does
     (so a row's result depends on its key only, not on the rows beside it). ``keys`` (B,) PRNG keys;
     ``goal_points`` (B, G, 3) / ``use_goal_points`` (B,) as there. -> Affordance with leading axis B."""
     from vidbot_jax import affordance
 
-    instructions = {o.instruction for o in observations}
-    if len(instructions) != 1:
-        raise ValueError(f"observations must share one instruction; got {sorted(instructions)}")
+    instruction = _shared_instruction(observations)
     keys = jnp.asarray(keys)
     if keys.shape[0] != len(observations):
         raise ValueError(f"keys needs one key per observation ({len(observations)}); got shape {keys.shape}")
-    cfg, params, _ = load_model(checkpoint)
-    if base_config is not None:
-        cfg = dataclasses.replace(base_config, goal=cfg.goal, contact=cfg.contact, fine=cfg.fine)
-    cfg, weights = affordance.config_for_instruction(observations[0].instruction, cfg)
+    cfg, params, weights = _model_for(instruction, checkpoint, base_config, ablation)
     rows = [model_observation(o, cfg.goal) for o in observations]  # each with a leading axis of 1
     batch = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *rows)
     hand = hand_points(gripper, cfg.hand_points)

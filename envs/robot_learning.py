@@ -318,13 +318,20 @@ def run_learning(policy, tasks=ABLATION_TASKS, seeds=(0, 1, 2, 3, 4), cfg: Learn
 
     if isinstance(policy, str) and policy not in LEARNING_POLICIES:
         raise ValueError(f"unknown learning policy {policy!r}; valid: {', '.join(LEARNING_POLICIES)}")
-    draw = (lambda *a: propose(policy, *a)) if isinstance(policy, str) else policy
     name = policy if isinstance(policy, str) else getattr(policy, "__name__", "custom")
     task_ids = [s.task_id for s in parse_tasks(tasks if isinstance(tasks, str) else ",".join(tasks))]
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("seeds is empty: give at least one run seed")
     envs = [make_environment(t, s, cfg) for s in seeds for t in task_ids]
+    if policy == "vidbot":
+        def draw_group(js, state, keys, guided):
+            return _vidbot_draws([envs[j].observation for j in js], js, state, keys, guided, cfg)
+    else:  # one draw per environment (VRB, or a custom function); each a pure function of its key
+        draw = (lambda *a: propose(policy, *a)) if isinstance(policy, str) else policy
+
+        def draw_group(js, state, keys, guided):
+            return [draw(envs[j], j, state, k, g, cfg) for j, k, g in zip(js, keys, guided, strict=True)]
     meta = {"policy": name, "tasks": task_ids, "seeds": seeds, "config": dataclasses.asdict(cfg)}
     path = None
     state = LearnerState.empty(len(envs), cfg)
@@ -344,16 +351,12 @@ def run_learning(policy, tasks=ABLATION_TASKS, seeds=(0, 1, 2, 3, 4), cfg: Learn
             may = state.buffer_count()[j] >= cfg.min_buffer
             guided[j] = bool(may and float(jax.random.uniform(k_guide)) < cfg.replace_prob)
             draw_keys.append(k_draw)
-        if policy == "vidbot":  # one vmapped predict per task (the seeds' environments share its instruction)
-            affs: list = [None] * len(envs)
-            for t in task_ids:
-                js = [j for j, e in enumerate(envs) if e.task_id == t]
-                for j, a in zip(js, _vidbot_draws([envs[j].observation for j in js], js, state,
-                                                  [draw_keys[j] for j in js], [bool(guided[j]) for j in js], cfg),
-                                strict=True):
-                    affs[j] = a
-        else:
-            affs = [draw(env, j, state, draw_keys[j], bool(guided[j]), cfg) for j, env in enumerate(envs)]
+        affs: list = [None] * len(envs)
+        for t in task_ids:  # one group per task: its environments share an instruction (one vmapped predict)
+            js = [j for j, e in enumerate(envs) if e.task_id == t]
+            for j, a in zip(js, draw_group(js, state, [draw_keys[j] for j in js], [bool(guided[j]) for j in js]),
+                            strict=True):
+                affs[j] = a
         success, final = execute(affs)
         valid = np.asarray([judge(env, q, cfg) for env, q in zip(envs, final, strict=True)])
         for j in np.nonzero(valid)[0]:

@@ -31,16 +31,15 @@ def release_params(directory: str | Path, kind: str) -> dict:
 def warm_start(state: TrainState, params: Any, cfg: TrainConfig, mesh) -> TrainState:
     """A fresh ``state`` (step 0) whose parameters and EMA are ``params`` (float32, replicated on ``mesh``); the
     optimiser state restarts. ValueError naming the first mismatching leaf if the tree differs from the task's."""
-    want = {jax.tree_util.keystr(k): (v.shape, v.dtype) for k, v in jax.tree_util.tree_leaves_with_path(state.params)}
+    want = {jax.tree_util.keystr(k): tuple(v.shape) for k, v in jax.tree_util.tree_leaves_with_path(state.params)}
     got = {jax.tree_util.keystr(k): tuple(np.shape(v)) for k, v in jax.tree_util.tree_leaves_with_path(params)}
     if set(want) != set(got):
         missing, extra = sorted(set(want) - set(got))[:3], sorted(set(got) - set(want))[:3]
         raise ValueError(f"init_params do not match the model: missing {missing}, unexpected {extra}")
-    bad = [k for k in want if want[k][0] != got[k]][:3]
+    bad = [k for k in want if want[k] != got[k]][:3]
     if bad:
         raise ValueError(f"init_params do not match the model's shapes at {bad}: "
-                         f"expected {[want[k][0] for k in bad]}, got {[got[k] for k in bad]}")
-    rep = sharding.replicated(mesh)
-    params = jax.tree.map(lambda p, ref: jax.device_put(jnp.asarray(p, ref.dtype), rep), params, state.params)
+                         f"expected {[want[k] for k in bad]}, got {[got[k] for k in bad]}")
+    params = jax.tree.map(lambda p, ref: jnp.asarray(p, ref.dtype), params, state.params)
     fresh = TrainState.create(params, as_transformation(cfg.optim), state.rng)
-    return jax.tree.map(lambda a: jax.device_put(a, rep), fresh)
+    return jax.device_put(fresh, sharding.replicated(mesh))
