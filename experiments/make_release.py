@@ -2,7 +2,7 @@
 
     python experiments/make_release.py --goal runs/goal --contact runs/contact --fine runs/fine \
         --out assets/checkpoints [--dataset data/demos]
-    # or take one model from an existing release:  --contact-from-release /path/to/release
+    # or take the models not given as runs from an existing release:  --base-release /path/to/release
 
 The release's ``info`` records each run's configuration, steps, final losses, wall time and devices, and the
 dataset's build report, so ``assets/checkpoints/release.json`` says exactly what was trained on what.
@@ -29,30 +29,45 @@ def run_info(run: Path) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--goal", required=True)
+    ap.add_argument("--goal", default=None)
     ap.add_argument("--contact", default=None)
+    ap.add_argument("--fine", default=None)
     ap.add_argument("--contact-from-release", default=None,
                     help="take the contact predictor from an existing release folder instead of a run")
-    ap.add_argument("--fine", required=True)
+    ap.add_argument("--base-release", default=None,
+                    help="an existing release folder: every model not given as a run is taken from it")
     ap.add_argument("--out", default=str(pretrained.default_release_dir()))
     ap.add_argument("--dataset", default=None, help="the dataset folder (its report.json goes into the info)")
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
-    goal_cfg, goal = load_trained(args.goal, "goal")
-    if (args.contact is None) == (args.contact_from_release is None):
-        ap.error("give exactly one of --contact and --contact-from-release")
-    if args.contact is not None:
-        contact_cfg, contact = load_trained(args.contact, "contact")
-        contact_info = run_info(Path(args.contact))
-    else:
-        rel_cfg, rel_params, rel_manifest = pretrained.load_release(args.contact_from_release)
-        contact_cfg, contact = rel_cfg.contact, rel_params.contact
-        contact_info = {"from_release": args.contact_from_release,
-                        "run": rel_manifest["info"].get("runs", {}).get("contact"),
-                        "dataset": rel_manifest["info"].get("dataset")}
-    fine_cfg, fine_params = load_trained_fine(args.fine)
+    if args.contact is not None and args.contact_from_release is not None:
+        ap.error("give at most one of --contact and --contact-from-release")
+    releases: dict = {}
+
+    def take(name: str):
+        """(config, params, info) of model ``name``: its run folder, else the release it is taken from."""
+        run = getattr(args, name)
+        if run is not None:
+            if name == "fine":
+                cfg, params = load_trained_fine(run)
+            else:
+                cfg, params = load_trained(run, name)
+            return cfg, params, run_info(Path(run))
+        source = (args.contact_from_release if name == "contact" else None) or args.base_release
+        if source is None:
+            ap.error(f"no run for the {name} model: give --{name}, or --base-release to take it from a release")
+        if source not in releases:
+            releases[source] = pretrained.load_release(source)
+        rel_cfg, rel_params, manifest = releases[source]
+        info = {"from_release": source, "run": manifest["info"].get("runs", {}).get(name),
+                "dataset": manifest["info"].get("dataset")}
+        return getattr(rel_cfg, name), getattr(rel_params, name), info
+
+    goal_cfg, goal, goal_info = take("goal")
+    contact_cfg, contact, contact_info = take("contact")
+    fine_cfg, fine_params, fine_info = take("fine")
     config = AffordanceConfig(goal=goal_cfg, contact=contact_cfg, fine=fine_cfg)
-    info = {"runs": {"goal": run_info(Path(args.goal)), "contact": contact_info, "fine": run_info(Path(args.fine))},
+    info = {"runs": {"goal": goal_info, "contact": contact_info, "fine": fine_info},
             "note": args.note}
     if args.dataset:
         rep = Path(args.dataset) / "report.json"

@@ -7,6 +7,7 @@
 # Environment knobs (defaults = the release run):
 #   CLIPS (5000) FRAMES (24) WORKERS (all cores) SEED (0)   dataset: clips of the 13 families, frames per clip
 #   BUILD_BUDGET (250 s)   the build stops cleanly at this wall time; training uses the shards committed by then
+#   BUILD_GRACE (45 s)   a build still running this long after its budget is killed (its committed shards stay)
 #   GOAL_STEPS CONTACT_STEPS FINE_STEPS (2500 2500 6000), COARSE_BATCH (32), FINE_BATCH (64), TRAIN_BUDGET (150 s
 #   per model, a safety net: a run stopped by it says so in its log and summary)
 #   GOAL_HW CONTACT_HW (empty: the dataset's 256x448)   train that predictor on images resized to HxW
@@ -28,6 +29,7 @@ FRAMES=${FRAMES:-24}
 WORKERS=${WORKERS:-0}
 SEED=${SEED:-0}
 BUILD_BUDGET=${BUILD_BUDGET:-250}
+BUILD_GRACE=${BUILD_GRACE:-45}
 GOAL_STEPS=${GOAL_STEPS:-2500}
 CONTACT_STEPS=${CONTACT_STEPS:-2500}
 FINE_STEPS=${FINE_STEPS:-6000}
@@ -92,8 +94,32 @@ if [ "$WARM_COMPILE" = "1" ]; then
   (train_all "$OUT_ROOT/warm" 0 && echo "{\"warm_compile_s\": $(($(date +%s) - t0))}" > "$OUT_ROOT/warm/done.json") &
   pw=$!
 fi
-wait $pb
-grep -v "^I20\|^W20" "$OUT_ROOT/build.log" | tail -25
+# The build stops itself at its budget; a build that has not exited BUILD_GRACE s later (one H100 run hung after
+# its pool was torn down, with its shards committed) is killed, and training goes on with the committed shards.
+build_deadline=$((t0 + BUILD_BUDGET + BUILD_GRACE))
+build_killed=0
+while kill -0 $pb 2> /dev/null; do
+  if [ "$(date +%s)" -ge "$build_deadline" ]; then
+    echo "the build is still running ${BUILD_GRACE} s past its ${BUILD_BUDGET} s budget: killing it" \
+      "(training uses the shards committed so far)"
+    pkill -KILL -P $pb 2> /dev/null || true
+    kill -KILL $pb 2> /dev/null || true
+    build_killed=1
+    break
+  fi
+  sleep 2
+done
+build_rc=0
+wait $pb || build_rc=$?
+grep -v "^I20\|^W20" "$OUT_ROOT/build.log" | tail -25 || true
+if [ "$build_killed" = "1" ]; then
+  $PYTHON -c "import sys; from vidbot_jax.data.build import write_report_for; print(write_report_for(sys.argv[1]))" \
+    "$DATA" > "$OUT_ROOT/build_report_after_kill.log" 2>&1 || true
+elif [ "$build_rc" -ne 0 ]; then
+  echo "the dataset build failed (exit $build_rc; see $OUT_ROOT/build.log)"
+  exit 1
+fi
+if ! ls "$DATA"/shards/*.npz > /dev/null 2>&1; then echo "the build committed no shard"; exit 1; fi
 t1=$(date +%s)
 echo "{\"build_wall_s\": $((t1 - t0))}" > "$OUT_ROOT/build_time.json"
 if [ "$WARM_COMPILE" = "1" ]; then wait $pw || echo "warm-up compile failed (the real runs compile themselves)"; fi

@@ -65,6 +65,11 @@ def test_killed_build_resumes_without_duplicates(tmp_path):
         proc.wait()
     done_before = set(fmt.completed_shards(out))
     assert len(done_before) < 3
+    # the report a killed build never wrote, rebuilt from its committed shards
+    rep = build.write_report_for(out)
+    assert rep["shards"] == len(done_before) and not rep["complete"] and rep["processed_clips"] == 2 * len(done_before)
+    with open(os.path.join(out, "report.json")) as f:
+        assert json.load(f)["shards"] == len(done_before)
     # a half-written shard left behind by the kill
     with open(fmt.shard_paths(out, 2)[0] + ".tmp-999", "wb") as f:
         f.write(b"PK\x03\x04 truncated")

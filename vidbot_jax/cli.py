@@ -187,6 +187,9 @@ def train(
     init_from: str = typer.Option(None, help="goal/contact/fine: start from this release folder's parameters "
                                              "(e.g. assets/checkpoints: fine-tune the shipped models on new "
                                              "data); the optimiser and schedule start afresh."),
+    x0_skip: bool = typer.Option(False, help="fine: precondition the output (x0 = c_skip x_k + c_out F) so that "
+                                             "x0 follows x_k at low noise and guidance acts (FineConfig."
+                                             "skip_schedule_steps)."),
     coordinator: str = typer.Option(None, help="Multi-host: HOST:PORT of process 0 (jax.distributed)."),
     num_processes: int = typer.Option(None, help="Multi-host: number of processes (one per host)."),
     process_id: int = typer.Option(None, help="Multi-host: this process's index 0..N-1."),
@@ -213,6 +216,8 @@ def train(
                   learning_rate=learning_rate, warmup_steps=warmup_steps, log_every=log_every,
                   checkpoint_every=checkpoint_every, small=small, time_budget_s=time_budget_s, size=size)
     try:
+        if x0_skip and model != "fine":
+            raise ValueError(f"--x0-skip applies to the fine model only; not to {model!r}")
         if init_from is not None and model in BASELINE_TRAINERS:
             raise ValueError(f"--init-from applies to goal, contact and fine (a release of ours); not to {model!r}")
         if model == "fine":
@@ -220,7 +225,7 @@ def train(
 
             if data is None:
                 raise ValueError("the fine model trains on a dataset folder: give --data")
-            summary = train_fine_main(**common, init_from=init_from)
+            summary = train_fine_main(**common, init_from=init_from, x0_skip=x0_skip)
         elif model in BASELINE_TRAINERS:
             import importlib
 

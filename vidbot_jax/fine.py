@@ -55,10 +55,30 @@ class FineConfig:
     cond_heads: int = 4
     stop_feature_gradient: bool = True
     dtype: str = "float32"  # activations: "float32" or "bfloat16" (parameters stay float32)
+    # Output parameterisation. 0: the network's output is x0 (the original). K > 0: x0 = c_skip(k) x_k +
+    # c_out(k) F (EDM-style preconditioning over the K-step cosine schedule, see :func:`skip_coefficients`), so
+    # that at low noise x0 follows x_k by construction. A directly parameterised model trained briefly learns
+    # x0 from its strong condition and ignores x_k (measured on the 2026-12 release: d x0 / d x_k ~ 0.05 at every
+    # step, ideal ~1 at low noise); reconstruction guidance then has nothing to act through and the last,
+    # unguided denoising step undoes it.
+    skip_schedule_steps: int = 0
+    sigma_data: float = 0.5  # std of normalised trajectory coordinates assumed by the preconditioning
 
     @property
     def jnp_dtype(self):
         return jnp.bfloat16 if self.dtype == "bfloat16" else jnp.float32
+
+
+def skip_coefficients(k: Array, num_steps: int, sigma_data: float) -> tuple[Array, Array]:
+    """(c_skip, c_out) of the preconditioned x0: x0 = c_skip x_k + c_out F at cosine-schedule step ``k``.
+
+    With x_k = sqrt(abar) x0 + sqrt(1 - abar) eps, these are EDM's (Karras et al. 2022) coefficients for
+    x_k / sqrt(abar) = x0 + sigma eps, sigma^2 = (1 - abar) / abar, written in x_k: c_skip -> 1, c_out -> 0 as
+    k -> 0 (x0 ~ x_k) and c_skip -> 0, c_out -> sigma_data at pure noise.
+    """
+    ab = diffusion.cosine_schedule(num_steps).alphas_cumprod[k]
+    denom = 1.0 - ab + sigma_data**2 * ab
+    return sigma_data**2 * jnp.sqrt(ab) / denom, sigma_data * jnp.sqrt(1.0 - ab) / jnp.sqrt(denom)
 
 
 def positional_encoding(x: Array, num_frequencies: int) -> Array:
@@ -164,7 +184,11 @@ class FineModel(nn.Module):
             f = jax.lax.stop_gradient(f)
         t = self.time_mlp(sinusoidal_embedding(k, c.time_dim))
         h = jnp.concatenate([x_n, f.astype(x_n.dtype)], axis=-1)
-        return self.unet(h, jnp.concatenate([cond, mish(t)], axis=-1))
+        out = self.unet(h, jnp.concatenate([cond, mish(t)], axis=-1))
+        if c.skip_schedule_steps:
+            c_skip, c_out = skip_coefficients(k, c.skip_schedule_steps, c.sigma_data)
+            out = c_skip[:, None, None] * x_n + c_out[:, None, None] * out
+        return out
 
     def __call__(self, x_n, k, tsdf_values, tsdf_origin, tsdf_voxel_size, object_crop, text_emb, goal, contact,
                  centre, radius, drop_condition=None):

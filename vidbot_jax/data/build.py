@@ -502,6 +502,18 @@ def write_report(out_dir: str, cfg: BuildConfig, elapsed: float, stale: list[str
     return report
 
 
+def write_report_for(out_dir: str) -> dict[str, Any]:
+    """Rewrites ``report.json`` of an existing dataset folder from its committed shards (after a build that was
+    killed before it could write its own report); the elapsed time is unknown there (``NaN``)."""
+    info_path = os.path.join(out_dir, "dataset.json")
+    if not os.path.exists(info_path):
+        raise FileNotFoundError(f"{out_dir} has no dataset.json: not a dataset folder")
+    with open(info_path) as f:
+        cfg = _config_from_json(json.load(f)["build_config"])
+    report = write_report(out_dir, cfg, float("nan"))
+    return {k: v for k, v in report.items() if k != "skipped_clips"}
+
+
 def build_dataset_main(out_dir: str, num_clips: int, workers: int = 0, shard_size: int = 32, seed: int = 0,
                        source: str = "synthetic", frames: int = 40, height: int = 256, width: int = 448,
                        pycolmap_fraction: float = 0.05, depth_scale_sigma: float = 0.10, inpaint: str = "cv2",

@@ -12,6 +12,7 @@ goal as inference will). The same loop, checkpoints and outputs as the coarse ru
 
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -121,11 +122,15 @@ def train_fine_main(
     progress: bool = True,
     size: str = "default",
     init_from: str | Path | None = None,
+    x0_skip: bool = False,
 ) -> dict[str, Any]:
     """Trains the fine model on the dataset folder ``data``; returns a summary (as the coarse runs).
-    ``init_from``: a release folder whose fine-model parameters start a fresh run (warm start)."""
+    ``init_from``: a release folder whose fine-model parameters start a fresh run (warm start). ``x0_skip``:
+    the preconditioned output (``FineConfig.skip_schedule_steps = num_steps``)."""
     model_cfg = (small_fine_config() if small else compact_fine_config() if size == "compact"
                  else fine.FineConfig())
+    if x0_skip:
+        model_cfg = dataclasses.replace(model_cfg, skip_schedule_steps=num_steps)
     task = FineTask(model=model_cfg, num_steps=num_steps)
     ds = fine_samples_from_dataset(data, model_cfg, text_encoder)
     cfg = train_config(steps=steps, batch_size=batch_size, seed=seed, learning_rate=learning_rate,

@@ -49,6 +49,11 @@ class FineTask:
     goal_dropout: float = 0.1
     kind: str = "fine"
 
+    def __post_init__(self):
+        if self.model.skip_schedule_steps not in (0, self.num_steps):
+            raise ValueError(f"FineConfig.skip_schedule_steps ({self.model.skip_schedule_steps}) must be 0 or the "
+                             f"training schedule's num_steps ({self.num_steps})")
+
     @property
     def model_config(self) -> fine.FineConfig:
         return self.model
