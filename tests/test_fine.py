@@ -72,3 +72,37 @@ def test_default_config_size():
     shapes = jax.eval_shape(model.init, jax.random.key(0), **x)
     n = sum(int(np.prod(a.shape)) for a in jax.tree.leaves(shapes))
     assert 7e6 < n < 9e6  # ~4.7M temporal U-Net (the original's 4.8M) + encoders; shipped in float16 (< 30 MB)
+
+
+def test_skip_coefficients_limits():
+    """Preconditioned output: x0 ~ x_k at the lowest noise, the network alone (scaled by sigma_data) at pure noise."""
+    c_skip, c_out = fine.skip_coefficients(jnp.array([0, 99]), 100, 0.5)
+    assert abs(float(c_skip[0]) - 1.0) < 0.01 and float(c_out[0]) < 0.05
+    assert float(c_skip[1]) < 1e-3 and abs(float(c_out[1]) - 0.5) < 1e-3
+
+
+@pytest.mark.slow
+def test_preconditioned_denoiser_follows_x_k_at_low_noise():
+    """With skip_schedule_steps, a perturbation of x_k at k = 0 passes to x0 almost whole (even untrained), so
+    reconstruction guidance on x_k is not undone by the denoiser."""
+    import dataclasses
+
+    cfg = dataclasses.replace(TINY, skip_schedule_steps=100)
+    model = fine.FineModel(cfg)
+    x = inputs(jax.random.key(7), b=1, cfg=cfg)
+    params = jax.jit(model.init)(jax.random.key(0), **x)
+    delta = 0.05 * jax.random.normal(jax.random.key(8), x["x_n"].shape)
+    apply = jax.jit(model.apply)
+    xk = dict(x, k=jnp.array([0]))
+    shift = apply(params, **dict(xk, x_n=x["x_n"] + delta)) - apply(params, **xk)
+    ratio = float(jnp.linalg.norm(shift) / jnp.linalg.norm(delta))
+    assert 0.9 <= ratio <= 1.1, ratio
+
+
+def test_preconditioning_must_match_the_training_schedule():
+    import dataclasses
+
+    from vidbot_jax.train.fine_step import FineTask
+
+    with pytest.raises(ValueError, match="skip_schedule_steps"):
+        FineTask(model=dataclasses.replace(TINY, skip_schedule_steps=50), num_steps=100)

@@ -473,7 +473,7 @@ def build_dataset(out_dir: str, cfg: BuildConfig, workers: int = 0, progress: bo
     return write_report(out_dir, cfg, time.perf_counter() - t0, stale, complete=len(todo) == n_chunks - len(done))
 
 
-def write_report(out_dir: str, cfg: BuildConfig, elapsed: float, stale: list[str] | None = None,
+def write_report(out_dir: str, cfg: BuildConfig, elapsed: float | None, stale: list[str] | None = None,
                  complete: bool = True) -> dict[str, Any]:
     """Summarises every committed shard into ``report.json``."""
     shards = fmt.completed_shards(out_dir)
@@ -504,13 +504,13 @@ def write_report(out_dir: str, cfg: BuildConfig, elapsed: float, stale: list[str
 
 def write_report_for(out_dir: str) -> dict[str, Any]:
     """Rewrites ``report.json`` of an existing dataset folder from its committed shards (after a build that was
-    killed before it could write its own report); the elapsed time is unknown there (``NaN``)."""
+    killed before it could write its own report); the elapsed time is unknown there (``None``)."""
     info_path = os.path.join(out_dir, "dataset.json")
     if not os.path.exists(info_path):
         raise FileNotFoundError(f"{out_dir} has no dataset.json: not a dataset folder")
     with open(info_path) as f:
         cfg = _config_from_json(json.load(f)["build_config"])
-    report = write_report(out_dir, cfg, float("nan"))
+    report = write_report(out_dir, cfg, None)
     return {k: v for k, v in report.items() if k != "skipped_clips"}
 
 
