@@ -1,3 +1,5 @@
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -85,8 +87,6 @@ def test_skip_coefficients_limits():
 def test_preconditioned_denoiser_follows_x_k_at_low_noise():
     """With skip_schedule_steps, a perturbation of x_k at k = 0 passes to x0 almost whole (even untrained), so
     reconstruction guidance on x_k is not undone by the denoiser."""
-    import dataclasses
-
     cfg = dataclasses.replace(TINY, skip_schedule_steps=100)
     model = fine.FineModel(cfg)
     x = inputs(jax.random.key(7), b=1, cfg=cfg)
@@ -100,8 +100,6 @@ def test_preconditioned_denoiser_follows_x_k_at_low_noise():
 
 
 def test_preconditioning_must_match_the_training_schedule():
-    import dataclasses
-
     from vidbot_jax.train.fine_step import FineTask
 
     with pytest.raises(ValueError, match="skip_schedule_steps"):

@@ -52,9 +52,7 @@ class AffordanceConfig:
     def __post_init__(self):
         if self.ablation not in ABLATIONS:
             raise ValueError(f"ablation must be one of {ABLATIONS}; got {self.ablation!r}")
-        if self.fine.skip_schedule_steps not in (0, self.num_steps):
-            raise ValueError(f"the fine model's preconditioning was trained for a {self.fine.skip_schedule_steps}"
-                             f"-step schedule; num_steps is {self.num_steps}")
+        fine.check_schedule(self.fine, self.num_steps)
 
 
 def config_for_instruction(instruction: str, base: AffordanceConfig = AffordanceConfig()) -> tuple[

@@ -81,6 +81,13 @@ def skip_coefficients(k: Array, num_steps: int, sigma_data: float) -> tuple[Arra
     return sigma_data**2 * jnp.sqrt(ab) / denom, sigma_data * jnp.sqrt(1.0 - ab) / jnp.sqrt(denom)
 
 
+def check_schedule(config: FineConfig, num_steps: int) -> None:
+    """Raises unless a preconditioned model (``skip_schedule_steps`` > 0) runs on the schedule it was built for."""
+    if config.skip_schedule_steps not in (0, num_steps):
+        raise ValueError(f"FineConfig.skip_schedule_steps ({config.skip_schedule_steps}) must be 0 or the "
+                         f"diffusion schedule's num_steps ({num_steps})")
+
+
 def positional_encoding(x: Array, num_frequencies: int) -> Array:
     """NeRF-style encoding of points (..., 3) in metres -> (..., 3 + 6 F)."""
     freqs = 2.0 ** jnp.arange(num_frequencies, dtype=jnp.float32)

@@ -50,9 +50,7 @@ class FineTask:
     kind: str = "fine"
 
     def __post_init__(self):
-        if self.model.skip_schedule_steps not in (0, self.num_steps):
-            raise ValueError(f"FineConfig.skip_schedule_steps ({self.model.skip_schedule_steps}) must be 0 or the "
-                             f"training schedule's num_steps ({self.num_steps})")
+        fine.check_schedule(self.model, self.num_steps)
 
     @property
     def model_config(self) -> fine.FineConfig:
