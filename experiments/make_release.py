@@ -39,6 +39,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", default=str(pretrained.default_release_dir()))
     ap.add_argument("--dataset", default=None, help="the dataset folder (its report.json goes into the info)")
     ap.add_argument("--note", default="")
+    ap.add_argument("--smooth-sigma", type=float, default=None,
+                    help="the release's sampler smoothing (SamplerConfig.smooth_sigma, waypoints; default: the "
+                         "base release's, else none)")
     args = ap.parse_args(argv)
     if args.contact is not None and args.contact_from_release is not None:
         ap.error("give at most one of --contact and --contact-from-release")
@@ -77,8 +80,13 @@ def main(argv=None) -> dict:
         ds_json = Path(args.dataset) / "dataset.json"
         if ds_json.is_file():
             info["dataset_config"] = json.loads(ds_json.read_text()).get("build_config")
+    sampler = {}
+    if args.base_release is not None:
+        sampler.update(json.loads((Path(args.base_release) / pretrained.RELEASE_FILE).read_text()).get("sampler", {}))
+    if args.smooth_sigma is not None:
+        sampler["smooth_sigma"] = args.smooth_sigma
     manifest = pretrained.save_release(args.out, AffordanceParams(goal=goal, contact=contact, fine=fine_params),
-                                       config, info)
+                                       config, info, sampler=sampler)
     sizes = {f.name: f.stat().st_size for f in Path(args.out).glob("*.safetensors")}
     out = {"out": args.out, "files": sizes, "total_bytes": sum(sizes.values()),
            "param_counts": manifest["param_counts"]}

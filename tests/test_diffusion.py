@@ -141,3 +141,40 @@ def test_normalizer_roundtrip_and_radius():
 def test_sampler_config_validation():
     with pytest.raises(ValueError, match="guide_wrt"):
         diffusion.SamplerConfig(guide_wrt="both")
+    with pytest.raises(ValueError, match="smooth_sigma"):
+        diffusion.SamplerConfig(smooth_sigma=-1.0)
+
+
+def test_smoothing_matrix_keeps_lines_and_removes_zigzag():
+    h = 40
+    s = diffusion.smoothing_matrix(h, 2.0)
+    np.testing.assert_allclose(s.sum(1), 1.0, atol=1e-6)
+    np.testing.assert_array_equal(diffusion.smoothing_matrix(h, 0.0), np.eye(h, dtype=np.float32))
+    line = np.linspace(0.0, 1.0, h)
+    np.testing.assert_allclose((s @ line)[6:-6], line[6:-6], atol=1e-6)  # away from the ends: unchanged
+    zigzag = 0.01 * (-1.0) ** np.arange(h)
+    assert np.abs(s @ zigzag)[6:-6].max() < 1e-3 * 0.01 * 10  # the alternating residual is gone (< 1 %)
+
+
+@pytest.mark.parametrize("guide", [False, True])
+def test_smoothing_removes_a_denoisers_jitter_and_keeps_the_start(setup, guide):
+    """A stand-in denoiser whose x0 is the line plus a 1.5 cm zig-zag: with smooth_sigma the samples follow the
+    line (the residual filtered out at every step), with the start still pinned at the contact."""
+    zig = 0.015 / setup["normalizer"].radius * (-1.0) ** jnp.arange(HORIZON)[:, None] * jnp.array([0.0, 1.0, 0.0])
+    den = fixed_denoiser(setup["line_n"] + zig)
+    weights = guidance.GuidanceWeights(goal=100.0, collide=200.0, normal=0.0)
+    args = (setup["schedule"], setup["normalizer"], setup["scene"], weights, jax.random.key(10))
+    base = dict(num_samples=N, horizon=HORIZON, cfg_weight=0.0, guide=guide)
+    raw = diffusion.sample_jit(den, *args, diffusion.SamplerConfig(**base))
+    smooth = diffusion.sample_jit(den, *args, diffusion.SamplerConfig(smooth_sigma=2.0, **base))
+
+    def jitter(t):  # mean |second difference| of the waypoints, metres
+        return float(jnp.linalg.norm(jnp.diff(t, 2, axis=1), axis=-1).mean())
+
+    assert jitter(raw.trajectories) > 0.03
+    assert jitter(smooth.trajectories) < 0.25 * jitter(raw.trajectories)
+    assert bool(jnp.isfinite(smooth.trajectories).all())
+    np.testing.assert_allclose(smooth.trajectories[:, 0], np.broadcast_to(setup["line"][0], (N, 3)), atol=1e-5)
+    if not guide:  # the interior follows the line within millimetres
+        err = jnp.linalg.norm(smooth.trajectories[:, 6:-6] - setup["line"][6:-6], axis=-1)
+        assert float(err.max()) < 0.004

@@ -56,3 +56,16 @@ def test_missing_release_and_mismatched_config_are_clear_errors(tmp_path, params
     (tmp_path / man["files"]["goal"][0]).unlink()
     with pytest.raises(FileNotFoundError, match="missing"):
         pretrained.load_release(tmp_path)
+
+
+def test_release_sampler_settings_apply_on_load_and_bad_ones_are_refused(tmp_path, params):
+    pretrained.save_release(tmp_path, params, CFG, sampler={"smooth_sigma": 2.5})
+    cfg, _, man = pretrained.load_release(tmp_path)
+    assert man["sampler"] == {"smooth_sigma": 2.5} and cfg.sampler.smooth_sigma == 2.5
+    assert cfg.sampler.num_samples == CFG.sampler.num_samples  # the other settings are the caller's
+    with pytest.raises(ValueError, match="not scalar SamplerConfig fields"):
+        pretrained.save_release(tmp_path / "b", params, CFG, sampler={"smoothing": 2.0})
+    man["sampler"] = {"smooth_sigma": -1.0}
+    (tmp_path / "release.json").write_text(json.dumps(man))
+    with pytest.raises(ValueError, match="bad 'sampler' settings: smooth_sigma"):
+        pretrained.load_release(tmp_path)

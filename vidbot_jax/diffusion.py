@@ -8,6 +8,12 @@ The sampler is a jitted ``lax.scan`` over the K denoising steps. At every step i
    is 1 (the original, whose authors found the paper's Sigma_k scaling hurt) or ``Sigma_k``
    (``scale_by_variance``), and ``c = guidance_scale`` (default 1/40: see :class:`SamplerConfig`);
 3. pins the start waypoint to the contact (inpainting) and steps ``x_{k-1} = mu(x0', x_k) + sigma_k z``.
+Optionally (``smooth_sigma > 0``) the x0 estimate is projected onto temporally smooth trajectories at every
+step, ``x0 <- S x0`` with S a Gaussian filter along the horizon (:func:`smoothing_matrix`), and the guidance
+gradient is taken through S too. Why: the training labels are Savitzky-Golay smoothed hand tracks, but a
+briefly trained 1D U-Net leaves a ~1 cm high-frequency residual in its x0, and with a preconditioned output
+(``FineConfig.skip_schedule_steps``) the per-waypoint guidance gradient reaches single waypoints; a position-
+controlled gripper following such a zig-zag builds up force in the grasp and slips.
 After the last step the per-term guidance costs of every sample are evaluated on the final trajectories so that
 ranking needs no extra pass.
 
@@ -144,6 +150,9 @@ class SamplerConfig:
     inpaint_start: bool = True
     clip_x0: bool = True
     cost_options: guidance.CostOptions = guidance.CostOptions()
+    # Std (waypoints) of the Gaussian temporal filter applied to every step's x0 estimate (and, through it, to
+    # the guidance gradient); 0 = off (the original sampler). See the module docstring.
+    smooth_sigma: float = 0.0
     # Denoising steps per iteration of the compiled loop: >1 trades compile time for fewer loop round trips
     # (on a GPU each iteration of an XLA while loop costs a host-visible predicate check).
     scan_unroll: int = 1
@@ -153,6 +162,8 @@ class SamplerConfig:
             raise ValueError(f"scan_unroll must be >= 1; got {self.scan_unroll}")
         if self.guide_wrt not in ("noisy", "clean"):
             raise ValueError(f"guide_wrt must be 'noisy' or 'clean'; got {self.guide_wrt!r}")
+        if not (np.isfinite(self.smooth_sigma) and self.smooth_sigma >= 0):
+            raise ValueError(f"smooth_sigma must be a finite number >= 0 (waypoints); got {self.smooth_sigma}")
         if self.num_samples < 1 or self.horizon < 2:
             raise ValueError(f"num_samples must be >= 1 and horizon >= 2; got {self.num_samples}, {self.horizon}")
 
@@ -170,6 +181,22 @@ class SampleOutput:
     trajectories: Array  # (N, H, 3)
     total_cost: Array  # (N,)
     costs: dict[str, Any]  # per term, each (N,)
+
+
+def smoothing_matrix(horizon: int, sigma: float) -> np.ndarray:
+    """(H, H) row-stochastic Gaussian filter along the horizon (std ``sigma`` waypoints, truncated at 3 sigma,
+    edges replicated): ``S @ traj`` smooths a (H, 3) trajectory; a straight line at constant speed is kept
+    except within 3 sigma of the ends, a constant trajectory exactly. ``sigma = 0``: the identity."""
+    if sigma <= 0:
+        return np.eye(horizon, dtype=np.float32)
+    r = int(np.ceil(3.0 * sigma))
+    taps = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    taps /= taps.sum()
+    m = np.zeros((horizon, horizon), np.float64)
+    for i in range(horizon):
+        for t, w in zip(range(i - r, i + r + 1), taps, strict=True):
+            m[i, min(max(t, 0), horizon - 1)] += w
+    return m.astype(np.float32)
 
 
 def cfg_denoise(denoise_fn: DenoiseFn, x_k: Array, k: Array, cfg_weight: float) -> Array:
@@ -217,8 +244,13 @@ def sample(
         total, _ = guidance.total_cost(normalizer.unnormalize(x0_n), scene, weights, config.cost_options)
         return total
 
+    smoother = jnp.asarray(smoothing_matrix(h, config.smooth_sigma)) if config.smooth_sigma > 0 else None
+
+    def smooth(traj_n):
+        return traj_n if smoother is None else jnp.einsum("ij,njc->nic", smoother, traj_n)
+
     def predict(x_k, k_vec):
-        x0 = cfg_denoise(denoise_fn, x_k, k_vec, config.cfg_weight)
+        x0 = smooth(cfg_denoise(denoise_fn, x_k, k_vec, config.cfg_weight))
         return jnp.clip(x0, -1.0, 1.0) if config.clip_x0 else x0
 
     def step(x_k, k):
@@ -230,7 +262,8 @@ def sample(
             grad = vjp(g_x0)[0]
         else:
             x0 = predict(pin(x_k), k_vec)
-            grad = jax.grad(lambda z: jnp.sum(cost_of_normalised(pin(z))))(x0) if config.guide else None
+            # Through S as in the noisy case (S is symmetric away from the ends): the step stays smooth.
+            grad = smooth(jax.grad(lambda z: jnp.sum(cost_of_normalised(pin(z))))(x0)) if config.guide else None
         if config.guide:
             scale = config.guidance_scale * (schedule.posterior_variance[k] if config.scale_by_variance else 1.0)
             apply = (k >= 1).astype(x0.dtype)  # guidance at k >= 1 only (paper index k >= 2 is ours k >= 1)

@@ -23,7 +23,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from vidbot_jax import coarse, fine
+from vidbot_jax import coarse, diffusion, fine
 from vidbot_jax.affordance import AffordanceConfig, AffordanceParams
 
 RELEASE_SUBDIR = "checkpoints"
@@ -90,10 +90,15 @@ def init_params(config: AffordanceConfig, key: jax.Array) -> AffordanceParams:
 
 
 def save_release(directory: str | Path, params: AffordanceParams, config: AffordanceConfig,
-                 info: dict[str, Any] | None = None, dtype: str = "float16") -> dict[str, Any]:
-    """Writes the three models' parameters (``dtype``) and ``release.json``; returns the manifest."""
+                 info: dict[str, Any] | None = None, dtype: str = "float16",
+                 sampler: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Writes the three models' parameters (``dtype``) and ``release.json``; returns the manifest.
+
+    ``sampler``: settings of :class:`vidbot_jax.diffusion.SamplerConfig` that belong to these weights (e.g.
+    ``{"smooth_sigma": 2.0}``), applied by :func:`load_release` on top of the caller's sampler."""
     from safetensors.numpy import save_file
 
+    sampler = check_sampler_overrides(sampler or {})
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     for old in d.glob("*.safetensors"):
@@ -124,13 +129,28 @@ def save_release(directory: str | Path, params: AffordanceParams, config: Afford
         "param_counts": {k: coarse.param_count(getattr(params, k)) for k in MODELS},
         "info": info or {},
     }
+    if sampler:
+        manifest["sampler"] = sampler
     (d / RELEASE_FILE).write_text(json.dumps(manifest, indent=1))
     return manifest
 
 
+def check_sampler_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
+    """A release's sampler settings: scalar fields of ``SamplerConfig`` only (validated by building one)."""
+    scalar = {f.name for f in dataclasses.fields(diffusion.SamplerConfig)
+              if f.type in ("int", "float", "bool", "str", int, float, bool, str)}
+    unknown = sorted(set(overrides) - scalar)
+    if unknown:
+        raise ValueError(f"release sampler settings {unknown} are not scalar SamplerConfig fields "
+                         f"(known: {sorted(scalar)})")
+    dataclasses.replace(diffusion.SamplerConfig(), **overrides)  # raises on a bad value
+    return dict(overrides)
+
+
 def load_release(directory: str | Path | None = None,
                  base: AffordanceConfig = AffordanceConfig()) -> tuple[AffordanceConfig, AffordanceParams, dict]:
-    """-> (config with the release's model configs on top of ``base``, float32 parameters, manifest)."""
+    """-> (config with the release's model configs, and its sampler settings if it has any, on top of
+    ``base``; float32 parameters; manifest)."""
     from safetensors.numpy import load_file
 
     d = Path(directory) if directory is not None else default_release_dir()
@@ -147,6 +167,12 @@ def load_release(directory: str | Path | None = None,
         base, goal=_config_from_dict(coarse.GoalConfig, cfgs["goal"]),
         contact=_config_from_dict(coarse.ContactConfig, cfgs["contact"]),
         fine=_config_from_dict(fine.FineConfig, cfgs["fine"]))
+    if manifest.get("sampler"):
+        try:
+            overrides = check_sampler_overrides(manifest["sampler"])
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{path}: bad 'sampler' settings: {e}") from e
+        config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, **overrides))
     trees = {}
     for name in MODELS:
         flat: dict[str, np.ndarray] = {}
