@@ -48,6 +48,8 @@ def main() -> None:
     ap.add_argument("--guide-wrt", default="noisy")
     ap.add_argument("--collision", default="exact", help="exact | field (precomputed J_collide table)")
     ap.add_argument("--unroll", type=int, default=1, help="denoising steps per compiled loop iteration")
+    ap.add_argument("--smooth-sigma", type=float, default=0.0,
+                    help="SamplerConfig.smooth_sigma (the shipped release's sampler setting; 0: off)")
     ap.add_argument("--small", action="store_true")
     args = ap.parse_args()
 
@@ -77,7 +79,7 @@ def main() -> None:
     schedule = diffusion.cosine_schedule(steps)
     scfg = diffusion.SamplerConfig(num_samples=n, horizon=cfg.horizon, guide_wrt=args.guide_wrt,
                                    cost_options=guidance.CostOptions(collision=args.collision),
-                                   scan_unroll=args.unroll)
+                                   scan_unroll=args.unroll, smooth_sigma=args.smooth_sigma)
     weights = guidance.ARTICULATE.weights
 
     def one(params, ctx, sc, c, g, key):

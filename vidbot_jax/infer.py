@@ -374,7 +374,8 @@ def config_summary(cfg, manifest_cfg=None) -> dict:
     s = {"num_samples": cfg.sampler.num_samples, "num_steps": cfg.num_steps, "horizon": cfg.fine.horizon,
          "guidance_resolution": cfg.guidance_resolution, "hand_points": cfg.hand_points,
          "collision": cfg.sampler.cost_options.collision, "cfg_weight": cfg.sampler.cfg_weight,
-         "ablation": cfg.ablation, "model_input_hw": [cfg.goal.height, cfg.goal.width]}
+         "smooth_sigma": cfg.sampler.smooth_sigma, "ablation": cfg.ablation,
+         "model_input_hw": [cfg.goal.height, cfg.goal.width]}
     if manifest_cfg is not None:
         ref = config_summary(manifest_cfg)
         s["reduced_from_defaults"] = {k: {"default": ref[k], "used": s[k]} for k in ref if ref[k] != s[k]}
