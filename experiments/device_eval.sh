@@ -43,7 +43,7 @@ for s in $STEPS; do
   case $s in
     table1_paper) step table1_paper "${LIMIT_TABLE1:-300}" $PYTHON experiments/benchmark.py --policy vidbot \
       --protocol paper --views "${PAPER_VIEWS:-0,1,2}" --out-dir "$OUT/table1_paper" $CKPT_FLAG ;;
-    table2_paper) step table2_paper "${LIMIT_TABLE2:-170}" $PYTHON experiments/ablation.py --protocol paper \
+    table2_paper) step table2_paper "${LIMIT_TABLE2:-330}" $PYTHON experiments/ablation.py --protocol paper \
       --out-dir "$OUT/table2_paper" $CKPT_FLAG ;;
     table1_extended) step table1_extended "${LIMIT_TABLE1_EXT:-150}" $PYTHON experiments/benchmark.py \
       --policy vidbot --protocol extended --views-per-task "$EXT_VIEWS" --instances "$EXT_INSTANCES" \
