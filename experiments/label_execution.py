@@ -6,7 +6,7 @@ costs: the hand centre is the median of its visible points, not the grasp point)
 trajectory from the true grasp point in the clip's own scene with the benchmark's executor (CPU MuJoCo).
 A model that reproduced its labels exactly would score at most this.
 
-    python experiments/label_execution.py --tasks T01,T04,T05,T06,T08,T09,T02 --seeds 3
+    python experiments/label_execution.py --tasks T01,T04,T05,T06,T08,T09,T02 --seeds 3 [--trajectory part]
 
 Prints JSON (per rollout and per task: success, slip, peak grasp force).
 """
@@ -30,33 +30,59 @@ def main(argv=None) -> dict:
     ap.add_argument("--frames", type=int, default=24)
     ap.add_argument("--height", type=int, default=192)
     ap.add_argument("--width", type=int, default=336)
+    ap.add_argument("--trajectory", default="hand", choices=("hand", "part"),
+                    help="LabelConfig.trajectory_source: the hand centre's path (the original) or the held part "
+                         "point's path under the part's tracked motion")
+    ap.add_argument("--pipeline", action="store_true",
+                    help="labels from the dataset builder's full extraction (noisy depth and mask stand-ins, SfM, "
+                         "eq. 1-2; `vidbot build-dataset --source demos`, clip seeds from --seed) instead of GT "
+                         "depth and poses")
+    ap.add_argument("--seed", type=int, default=0, help="--pipeline: the dataset's root seed")
     ap.add_argument("--out", default="", help="also write the JSON here")
     args = ap.parse_args(argv)
 
     from tqdm import tqdm
 
-    from envs.demos import DemoConfig, make_demo
+    from envs.demos import DemoConfig, dataset_source, make_demo
     from envs.executor import Affordance, ExecConfig, execute_cpu
     from envs.instance import build_task
     from envs.tasks import get_task
-    from vidbot_jax.extraction.labels import extract_labels
+    from vidbot_jax.data import build
+    from vidbot_jax.extraction.labels import LabelConfig, extract_labels
 
     tasks = [get_task(t.strip()).task_id for t in args.tasks.split(",") if t.strip()]
     cfg = DemoConfig(num_frames=args.frames, height=args.height, width=args.width)
-    rollouts = []
+    options = {"num_frames": args.frames, "height": args.height, "width": args.width}
+    rollouts, skipped = [], []
     for task, seed in tqdm([(t, s) for t in tasks for s in range(args.seeds)], desc="label execution"):
-        clip = make_demo(task, seed, cfg)
-        c = clip.meta["contact_frame"]
-        lab = extract_labels(clip.depth[c:], clip.hand_mask[c:], clip.K, clip.cam_from_world[c:])
+        if args.pipeline:
+            # clip `seed` of a one-task demos dataset: exactly what `vidbot build-dataset` would label
+            bcfg = build.BuildConfig(num_clips=args.seeds, seed=args.seed, source="demos", pycolmap_fraction=0.0,
+                                     source_options=options | {"tasks": [task]}, label_trajectory=args.trajectory)
+            res = build.process_clip(seed, bcfg)
+            if res["status"] != "ok":
+                skipped.append({"task": task, "seed": seed, "reason": res.get("reason"), "detail": res.get("detail")})
+                continue
+            clip = dataset_source(seed, build.clip_seeds(args.seed, seed)[0], options | {"tasks": [task]})
+            c = clip.meta.get("trimmed_to_contact", 0)
+            traj, source = res["sample"]["trajectory"], res["meta"]["extraction"]["label_source"]
+        else:
+            clip = make_demo(task, seed, cfg)
+            c = clip.meta["contact_frame"]
+            clip.cam_from_world = clip.cam_from_world[c:]
+            lab = extract_labels(clip.depth[c:], clip.hand_mask[c:], clip.K, clip.cam_from_world,
+                                 cfg=LabelConfig(trajectory_source=args.trajectory), object_mask=clip.object_mask[c:])
+            traj, source = lab.trajectory, lab.source
         inst = build_task(task, clip.meta["scene_seed"])
-        cam = np.asarray(clip.cam_from_world[c])
+        cam = np.asarray(clip.cam_from_world[0])  # the observation (contact) frame's camera
         grasp, normal = inst.handle_world(clip.meta["dof"][c])
         normal = normal / np.linalg.norm(normal)
         aff = Affordance(contact=(cam[:3, :3] @ grasp + cam[:3, 3])[None].astype(np.float32),
                          approach=(-(cam[:3, :3] @ normal))[None].astype(np.float32),
-                         trajectory=lab.trajectory[None].astype(np.float32))
+                         trajectory=np.asarray(traj, np.float32)[None])
         r = execute_cpu(inst, aff, cam, ExecConfig())
-        rollouts.append({"task": task, "seed": seed, "success": bool(r.success[0]), "slip": bool(r.slip[0]),
+        rollouts.append({"task": task, "seed": seed, "source": source, "success": bool(r.success[0]),
+                         "slip": bool(r.slip[0]),
                          "collision": bool(r.collision[0]), "dof_initial": float(inst.q0),
                          "dof_final": float(r.dof_final[0]), "max_force_n": float(r.max_force[0])})
     per_task = {}
@@ -67,7 +93,7 @@ def main(argv=None) -> dict:
     out = {"what": "demonstration labels (GT depth and poses) executed from the true grasp point in their own scenes",
            "config": vars(args), "per_task": per_task,
            "success": sum(r["success"] for r in rollouts), "slip": sum(r["slip"] for r in rollouts),
-           "n": len(rollouts), "rollouts": rollouts}
+           "n": len(rollouts), "skipped": skipped, "rollouts": rollouts}
     text = json.dumps(out, indent=1)
     print(text)
     if args.out:

@@ -19,6 +19,8 @@
 #   INIT_FROM (empty)   a release folder (e.g. assets/checkpoints) whose goal/contact/fine parameters start the three
 #       runs (fine-tuning on this build's clips; use another SEED for new clips); WARMUP then re-warms the rate
 #   PYCOLMAP_FRACTION (0.05)   share of clips through real pycolmap (0: none, where the wheel is not installed)
+#   LABEL_TRAJECTORY (hand)   the labels' trajectory: hand (the hand centre's path, the original) | part (the held
+#       part point's path under the part's tracked motion; experiments/README.md)
 #   SMALL=1   tiny models (a CPU dry run of the whole script)
 # The three trainings run concurrently on the one GPU (each takes a share of its memory: the goal predictor at
 # 256x448 needs about 0.65 GB of activations per sample, so its batch is 32).
@@ -86,6 +88,7 @@ train_all() {  # out-root budget: the three trainings concurrently on the one GP
 t0=$(date +%s)
 $VIDBOT build-dataset --out-dir "$DATA" --num-clips "$CLIPS" --workers "$WORKERS" --seed "$SEED" --source demos \
   --frames "$FRAMES" --height 256 --width 448 --colmap-first-octave 0 --colmap-features 1024 --pycolmap-fraction "${PYCOLMAP_FRACTION:-0.05}" \
+  --label-trajectory "${LABEL_TRAJECTORY:-hand}" \
   --time-budget-s "$BUILD_BUDGET" > "$OUT_ROOT/build.log" 2>&1 & pb=$!
 if [ "$WARM_COMPILE" = "1" ]; then
   # The compiled step depends on the shapes and configs only (not on the data), so one shard is enough.

@@ -94,3 +94,33 @@ def test_batched_optimizer_mode_matches_per_clip(tmp_path):
     for k in range(len(ds)):
         one = build.process_clip(ds[k]["meta"]["clip_id"], cfg)
         np.testing.assert_allclose(ds[k]["trajectory"], one["sample"]["trajectory"], atol=1e-5)
+
+
+def test_label_trajectory_is_recorded_and_an_older_dataset_json_still_resumes(tmp_path):
+    opts = OPTS | {"height": 160, "width": 200}  # enough object pixels to track (at 64 x 80 there are < 20)
+    cfg = build.BuildConfig(num_clips=1, source="analytic", source_options=opts, pycolmap_fraction=0.0,
+                            refine_iterations=10, label_trajectory="part")
+    rep = build.build_dataset(str(tmp_path), cfg, workers=1, progress=False)
+    assert rep["kept"] == 1, rep["skipped_clips"]
+    meta = AffordanceDataset(str(tmp_path))[0]["meta"]
+    assert meta["extraction"]["label_source"] in ("part_rigid", "part_translation")
+    # another label source is another dataset
+    other = build.BuildConfig(**{**cfg.to_json(), "label_trajectory": "hand", "inject_faults": {}})
+    try:
+        build.build_dataset(str(tmp_path), other, workers=1, progress=False)
+    except ValueError as e:
+        assert "another configuration" in str(e)
+    else:
+        raise AssertionError("a build with another label_trajectory reused the folder")
+    # a dataset.json written before label_trajectory existed reads as the default ("hand")
+    info = tmp_path / "dataset.json"
+    d = json.loads(info.read_text())
+    del d["build_config"]["label_trajectory"]
+    info.write_text(json.dumps(d))
+    assert build.build_dataset(str(tmp_path), other, workers=1, progress=False)["complete"]
+    try:
+        build.BuildConfig(num_clips=1, label_trajectory="wrist")
+    except ValueError as e:
+        assert "label_trajectory" in str(e)
+    else:
+        raise AssertionError("an unknown label_trajectory was accepted")

@@ -293,6 +293,8 @@ def build_dataset(
     refine_iterations: int = typer.Option(100, help="eq. 2 Adam iterations."),
     time_budget_s: float = typer.Option(None, help="Stop cleanly after this many seconds (committed shards stay; "
                                                    "re-run to resume)."),
+    label_trajectory: str = typer.Option("hand", help="hand: the hand centre's path (the original) | part: the held "
+                                                      "part point's path under the part's tracked rigid motion."),
 ) -> None:
     """Build a training dataset from human-hand demonstrations (parallel, progress bar, resumable)."""
     from vidbot_jax.data.build import build_dataset_main
@@ -303,7 +305,7 @@ def build_dataset(
                                     depth_scale_sigma=depth_scale_sigma, optimizer=optimizer,
                                     batch_size=batch_size, shard_size=shard_size, colmap_features=colmap_features,
                                     colmap_first_octave=colmap_first_octave, refine_iterations=refine_iterations,
-                                    time_budget_s=time_budget_s)
+                                    time_budget_s=time_budget_s, label_trajectory=label_trajectory)
     except ValueError as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e

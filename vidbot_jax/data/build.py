@@ -65,6 +65,8 @@ class BuildConfig:
       colmap_features: SIFT features per image for the pycolmap clips.
       colmap_first_octave: SIFT first octave for the pycolmap clips (-1: accurate; 0: ~2-4x faster).
       refine_iterations: eq. 2 Adam iterations.
+      label_trajectory: ``LabelConfig.trajectory_source``: "hand" (the hand centre's path, the original) or
+        "part" (the held part point's path under the part's tracked motion).
       inject_faults: {clip index: fault} to exercise the skip path (tests): one of ``FAULTS``.
     """
 
@@ -79,7 +81,14 @@ class BuildConfig:
     colmap_features: int = 1024
     colmap_first_octave: int = -1
     refine_iterations: int = 100
+    label_trajectory: str = "hand"
     inject_faults: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        from vidbot_jax.extraction.labels import TRAJECTORY_SOURCES
+
+        if self.label_trajectory not in TRAJECTORY_SOURCES:
+            raise ValueError(f"label_trajectory must be one of {TRAJECTORY_SOURCES}; got {self.label_trajectory!r}")
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -132,9 +141,11 @@ def _object_box(mask: np.ndarray) -> np.ndarray:
 
 def _extraction_config(cfg: BuildConfig):
     from vidbot_jax.extraction import pipeline
+    from vidbot_jax.extraction.labels import LabelConfig
     from vidbot_jax.extraction.refine import RefineConfig
 
-    return pipeline.ExtractionConfig(refine=RefineConfig(iterations=cfg.refine_iterations))
+    return pipeline.ExtractionConfig(refine=RefineConfig(iterations=cfg.refine_iterations),
+                                     labels=LabelConfig(trajectory_source=cfg.label_trajectory))
 
 
 def _num_frames(cfg: BuildConfig) -> int | None:
@@ -181,7 +192,8 @@ def prepare_clip(index: int, cfg: BuildConfig) -> dict[str, Any]:
                            "sfm_backend": backend}
         depth = np.where(np.isfinite(st.depth), st.depth, 0.0).astype(np.float32)
         try:
-            hands = labels.observe_hands(depth, st.hand_mask, res_sfm.K, res_sfm.registered, 0, seed_st, ecfg.labels)
+            hands = labels.observe_hands(depth, st.hand_mask, res_sfm.K, res_sfm.registered, 0, seed_st, ecfg.labels,
+                                         object_mask=st.object_mask)
         except ValueError as e:
             return skip | {"reason": "no_hand", "detail": str(e)}
         T = depth.shape[0]
@@ -256,7 +268,7 @@ def finalize_clip(prep: dict[str, Any], out, cfg: BuildConfig) -> dict[str, Any]
         "clip_id": int(index), "instruction": prep["instruction"], "task": prep["task"], "source": cfg.source,
         "seeds": prep["seeds"], "sfm_backend": prep["sfm_backend"], "quality": res.quality,
         "extraction": {k: res.info[k] for k in ("s_g", "ref_frame", "eq2_rmse_initial_cm", "eq2_rmse_final_cm",
-                                                 "num_registered")} | {"ds0": float(res.ds[0])},
+                                                 "num_registered", "label_source")} | {"ds0": float(res.ds[0])},
         "num_frames": prep["num_frames"],
         "standins": {"inpaint": cfg.inpaint, "depth_scale_sigma": cfg.depth_scale_sigma},
         "time_prepare_s": prep["time_prepare_s"],
@@ -411,7 +423,11 @@ def build_dataset(out_dir: str, cfg: BuildConfig, workers: int = 0, progress: bo
     if os.path.exists(info_path):
         with open(info_path) as f:
             old = json.load(f)
-        if old.get("build_config") != cfg_json:
+        try:  # through BuildConfig, so that a dataset written before a field existed compares with its default
+            same = _config_from_json(old["build_config"]).to_json() == cfg_json
+        except (KeyError, TypeError, ValueError):
+            same = False
+        if not same:
             raise ValueError(f"{out_dir} holds a dataset built with another configuration; use a new folder")
     stale = fmt.remove_stale_temporaries(out_dir)
     h = int(cfg.source_options.get("height", 256))
@@ -519,7 +535,8 @@ def build_dataset_main(out_dir: str, num_clips: int, workers: int = 0, shard_siz
                        pycolmap_fraction: float = 0.05, depth_scale_sigma: float = 0.10, inpaint: str = "cv2",
                        source_options: dict | None = None, progress: bool = True, optimizer: str = "auto",
                        batch_size: int = 64, refine_iterations: int = 100, colmap_features: int = 1024,
-                       colmap_first_octave: int = -1, time_budget_s: float | None = None) -> dict[str, Any]:
+                       colmap_first_octave: int = -1, time_budget_s: float | None = None,
+                       label_trajectory: str = "hand") -> dict[str, Any]:
     """Entry point of ``vidbot build-dataset`` (see the module docstring). Returns the report dict.
 
     ``frames`` / ``height`` / ``width`` go into the source options (clip length and image size).
@@ -535,6 +552,6 @@ def build_dataset_main(out_dir: str, num_clips: int, workers: int = 0, shard_siz
                       shard_size=int(shard_size), pycolmap_fraction=float(pycolmap_fraction),
                       depth_scale_sigma=float(depth_scale_sigma), inpaint=inpaint,
                       refine_iterations=int(refine_iterations), colmap_features=int(colmap_features),
-                      colmap_first_octave=int(colmap_first_octave))
+                      colmap_first_octave=int(colmap_first_octave), label_trajectory=label_trajectory)
     return build_dataset(out_dir, cfg, workers=workers, progress=progress, optimizer=optimizer,
                          batch_size=batch_size, time_budget_s=time_budget_s)

@@ -6,7 +6,10 @@
   (frame 0) with the metric poses:
   ``p_0 = T_0 T_i^-1 p_i``.
 - Trajectory: frames without a hand centre are filled by linear interpolation in time, the sequence is
-  Savitzky-Golay smoothed and resampled uniformly in time to H = 80 waypoints.
+  Savitzky-Golay smoothed and resampled uniformly in time to H = 80 waypoints. With
+  ``LabelConfig.trajectory_source = "part"`` the path is instead that of the part's surface point under the hand,
+  moved by the part's rigid motion tracked from its masked depth points (:mod:`vidbot_jax.extraction.part_motion`;
+  the default ``"hand"`` is the original's hand-centre path), and the goal points move with it.
 - Contact points: hand points of frame 0, uniformly subsampled to Nc = 100; goal points: hand points of the last
   frame with a hand, moved into frame 0, subsampled to Ng = 100.
 
@@ -20,6 +23,10 @@ import dataclasses
 import cv2
 import numpy as np
 from scipy.signal import savgol_filter
+
+from vidbot_jax.extraction import part_motion
+
+TRAJECTORY_SOURCES = ("hand", "part")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +44,11 @@ class LabelConfig:
       max_depth: hand points beyond this (metres) are ignored.
       front_window: metres; only mask pixels within this depth behind the mask's 20th depth percentile count
         (background seen through a dilated mask is dropped); None keeps every pixel.
+      trajectory_source: ``"hand"`` (the hand centre's path, the original) or ``"part"`` (the held surface
+        point's path under the part's tracked rigid motion; needs the object masks).
+      part_points: at most this many part points per frame are tracked (uniform subsample).
+      part_min_rotation_deg: ``"part"``: a part that turns less than this over the clip is taken to translate
+        (the hand centre then carries the translation; see :func:`part_motion.contact_path`).
     """
 
     horizon: int = 80
@@ -48,6 +60,16 @@ class LabelConfig:
     min_hand_pixels: int = 20
     max_depth: float = 3.0
     front_window: float | None = 0.08
+    trajectory_source: str = "hand"
+    part_points: int = 2000
+    part_min_rotation_deg: float = 15.0
+
+    def __post_init__(self):
+        if self.trajectory_source not in TRAJECTORY_SOURCES:
+            raise ValueError(f"LabelConfig.trajectory_source must be one of {TRAJECTORY_SOURCES}; "
+                             f"got {self.trajectory_source!r}")
+        if self.part_points < 3:
+            raise ValueError(f"LabelConfig.part_points must be >= 3; got {self.part_points}")
 
 
 @dataclasses.dataclass
@@ -61,6 +83,8 @@ class Labels:
       centres: (T, 3) raw per-frame hand centres in frame 0 (NaN where none).
       hand_valid: (T,) bool frames with a hand centre.
       goal_frame: index of the frame the goal points come from.
+      source: where the trajectory came from: ``"hand"``, ``"part_rigid"`` (the part's full rigid motion) or
+        ``"part_translation"`` (a part that did not turn: the hand's translation, the part's rotation).
     """
 
     trajectory: np.ndarray
@@ -69,6 +93,7 @@ class Labels:
     centres: np.ndarray
     hand_valid: np.ndarray
     goal_frame: int
+    source: str = "hand"
 
 
 def _backproject(uv: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -100,6 +125,18 @@ def hand_points(depth: np.ndarray, hand_mask: np.ndarray, K: np.ndarray, cfg: La
         if keep.sum() >= cfg.min_hand_pixels:
             v, u, z = v[keep], u[keep], z[keep]
     return _backproject(np.stack([u, v], -1).astype(np.float64), z, K)
+
+
+def part_points(depth: np.ndarray, object_mask: np.ndarray, hand_mask: np.ndarray, K: np.ndarray,
+                rng: np.random.Generator, cfg: LabelConfig = LabelConfig()) -> np.ndarray:
+    """(N <= cfg.part_points, 3) camera-frame points of one frame's part: object mask minus hand mask, with depth
+    (metres, 0 = missing) below ``cfg.max_depth``; uniformly subsampled."""
+    good = np.asarray(object_mask, bool) & ~np.asarray(hand_mask, bool) & (depth > 0) & (depth < cfg.max_depth)
+    v, u = np.nonzero(good)
+    if v.size > cfg.part_points:
+        k = rng.choice(v.size, cfg.part_points, replace=False)
+        v, u = v[k], u[k]
+    return _backproject(np.stack([u, v], -1).astype(np.float64), depth[v, u].astype(np.float64), K)
 
 
 def transform(T: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -159,6 +196,8 @@ class HandObservations:
       contact: (Nc, 3) hand points of the observation frame (its camera frame, ds = 1).
       goal: (Ng, 3) hand points of ``goal_frame`` (that frame's camera frame, ds = 1).
       obs_frame / goal_frame: frame indices.
+      part: ``trajectory_source = "part"`` only: T arrays (N_i, 3) of each frame's part points in its own camera
+        frame at ds = 1 (empty where unregistered); None otherwise.
     """
 
     centres: np.ndarray
@@ -167,13 +206,17 @@ class HandObservations:
     goal: np.ndarray
     obs_frame: int
     goal_frame: int
+    part: list[np.ndarray] | None = None
 
 
 def observe_hands(depth: np.ndarray, hand_mask: np.ndarray, K: np.ndarray, frame_valid: np.ndarray | None = None,
-                  obs_frame: int = 0, seed: int = 0, cfg: LabelConfig = LabelConfig()) -> HandObservations:
-    """Hand centres and contact / goal point samples of a clip at depth scale 1 (see :class:`HandObservations`).
+                  obs_frame: int = 0, seed: int = 0, cfg: LabelConfig = LabelConfig(),
+                  object_mask: np.ndarray | None = None) -> HandObservations:
+    """Hand centres and contact / goal point samples of a clip at depth scale 1 (see :class:`HandObservations`);
+    with ``cfg.trajectory_source = "part"`` also the part points of every frame (``object_mask`` (T, H, W) bool).
 
-    Raises ``ValueError`` if the observation frame has no hand.
+    Raises ``ValueError`` if the observation frame has no hand, or ``"part"`` is asked without a matching
+    ``object_mask``.
     """
     T = depth.shape[0]
     fv = np.ones(T, bool) if frame_valid is None else np.asarray(frame_valid, bool)
@@ -185,8 +228,16 @@ def observe_hands(depth: np.ndarray, hand_mask: np.ndarray, K: np.ndarray, frame
     contact = subsample(hand_points(depth[obs_frame], hand_mask[obs_frame], K, cfg), cfg.num_contact, rng)
     g = int(np.flatnonzero(valid)[-1])
     goal = subsample(hand_points(depth[g], hand_mask[g], K, cfg), cfg.num_goal, rng)
+    part = None
+    if cfg.trajectory_source == "part":
+        if object_mask is None or np.shape(object_mask) != np.shape(depth):
+            raise ValueError(f"object_mask: LabelConfig.trajectory_source='part' needs a (T, H, W) object mask "
+                             f"matching depth {np.shape(depth)}; got "
+                             f"{None if object_mask is None else np.shape(object_mask)}")
+        part = [part_points(depth[i], object_mask[i], hand_mask[i], K, rng, cfg) if fv[i] else np.zeros((0, 3))
+                for i in range(T)]
     return HandObservations(centres=cams, valid=valid, contact=contact, goal=goal, obs_frame=int(obs_frame),
-                            goal_frame=g)
+                            goal_frame=g, part=part)
 
 
 def labels_from_hands(h: HandObservations, cam_from_world: np.ndarray, ds: np.ndarray | None = None,
@@ -200,15 +251,30 @@ def labels_from_hands(h: HandObservations, cam_from_world: np.ndarray, ds: np.nd
     for i in np.flatnonzero(h.valid):
         T_0i = T0 @ np.linalg.inv(np.asarray(cam_from_world[i], np.float64))
         centres[i] = transform(T_0i, h.centres[i] / ds[i])
-    traj = smooth_resample(centres[o:], h.valid[o:], cfg.horizon, cfg.savgol_window, cfg.savgol_order)
     T_0g = T0 @ np.linalg.inv(np.asarray(cam_from_world[g], np.float64))
-    return Labels(trajectory=traj, contact=h.contact / ds[o], goal=transform(T_0g, h.goal / ds[g]), centres=centres,
-                  hand_valid=h.valid.copy(), goal_frame=g)
+    goal = transform(T_0g, h.goal / ds[g])
+    path, path_valid, source = centres, h.valid, "hand"
+    if cfg.trajectory_source == "part":
+        if h.part is None:
+            raise ValueError("LabelConfig.trajectory_source='part' but the hand observations carry no part points "
+                             "(observe_hands was run with another LabelConfig)")
+        pts = [transform(T0 @ np.linalg.inv(np.asarray(cam_from_world[i], np.float64)), h.part[i] / ds[i])
+               if len(h.part[i]) else h.part[i] for i in range(T)]
+        rs, ts, part_valid = part_motion.track_part(pts, o)
+        anchor = part_motion.nearest_point(pts[o], centres[o])
+        path, rigid = part_motion.contact_path(centres, rs, ts, anchor, o, cfg.part_min_rotation_deg)
+        path_valid = part_valid & (True if rigid else h.valid)
+        source = "part_rigid" if rigid else "part_translation"
+        # the goal points keep their place relative to the held point at the goal frame
+        goal = goal + (path[g] - centres[g])
+    traj = smooth_resample(path[o:], path_valid[o:], cfg.horizon, cfg.savgol_window, cfg.savgol_order)
+    return Labels(trajectory=traj, contact=h.contact / ds[o], goal=goal, centres=centres,
+                  hand_valid=h.valid.copy(), goal_frame=g, source=source)
 
 
 def extract_labels(depth: np.ndarray, hand_mask: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray,
                    ds: np.ndarray | None = None, frame_valid: np.ndarray | None = None, obs_frame: int = 0,
-                   seed: int = 0, cfg: LabelConfig = LabelConfig()) -> Labels:
+                   seed: int = 0, cfg: LabelConfig = LabelConfig(), object_mask: np.ndarray | None = None) -> Labels:
     """Labels of one clip (:func:`observe_hands` then :func:`labels_from_hands`).
 
     Args:
@@ -220,8 +286,9 @@ def extract_labels(depth: np.ndarray, hand_mask: np.ndarray, K: np.ndarray, cam_
       frame_valid: (T,) registered frames (others get no hand centre).
       obs_frame: the observation frame (labels are in its camera frame).
       seed: subsampling seed.
+      object_mask: (T, H, W) bool of the manipulated part (needed by ``cfg.trajectory_source = "part"``).
 
-    Raises ``ValueError`` if the observation frame has no hand.
+    Raises ``ValueError`` if the observation frame has no hand (or, for ``"part"``, too few part points).
     """
-    h = observe_hands(depth, hand_mask, K, frame_valid, obs_frame, seed, cfg)
+    h = observe_hands(depth, hand_mask, K, frame_valid, obs_frame, seed, cfg, object_mask)
     return labels_from_hands(h, cam_from_world, ds, cfg)

@@ -186,11 +186,13 @@ class ExtractionResult:
 
 def finish(out: OptimOutputs, sfm: SfmResult, depth: np.ndarray | None, hand_mask: np.ndarray | None, T: int,
            cfg: ExtractionConfig = ExtractionConfig(), seed: int = 0,
-           hands: labels_lib.HandObservations | None = None) -> ExtractionResult:
+           hands: labels_lib.HandObservations | None = None,
+           object_mask: np.ndarray | None = None) -> ExtractionResult:
     """Host-side labels and quality from one clip's optimizer outputs (padding stripped to ``T`` frames).
 
     The hand observations come from ``hands`` (:func:`vidbot_jax.extraction.labels.observe_hands`, computed
-    before the optimizer, e.g. in a worker process) or are computed here from ``depth`` and ``hand_mask``.
+    before the optimizer, e.g. in a worker process) or are computed here from ``depth``, ``hand_mask`` (and
+    ``object_mask``, which ``LabelConfig.trajectory_source = "part"`` needs).
     """
     o = jax.tree_util.tree_map(lambda x: np.asarray(x), out)
     fv = np.asarray(sfm.registered, bool)
@@ -203,7 +205,7 @@ def finish(out: OptimOutputs, sfm: SfmResult, depth: np.ndarray | None, hand_mas
     errors = []
     if hands is None:
         try:
-            hands = labels_lib.observe_hands(depth, hand_mask, K, fv, obs_frame, seed, cfg.labels)
+            hands = labels_lib.observe_hands(depth, hand_mask, K, fv, obs_frame, seed, cfg.labels, object_mask)
         except ValueError as e:
             errors.append(str(e))
     l1 = l2 = None
@@ -227,6 +229,7 @@ def finish(out: OptimOutputs, sfm: SfmResult, depth: np.ndarray | None, hand_mas
         "eq2_rmse_initial_cm": float(o.refine.initial_rmse) * 100, "eq2_rmse_final_cm": float(o.refine.data_rmse) * 100,
         "ds": [float(x) for x in ds], "label_errors": errors,
         "num_registered": int(fv.sum()), "sfm_backend": sfm.backend,
+        "label_source": None if l2 is None else l2.source,
     }
     return ExtractionResult(labels_eq1=l1, labels=l2, quality=q, s_g=float(o.scale.s_g),
                             ref_frame=int(o.scale.ref_frame), ds=ds, cam_from_world_eq1=P1, cam_from_world=P2, K=K,
@@ -248,7 +251,8 @@ def extract(sfm: SfmResult, depth: np.ndarray, hand_mask: np.ndarray, object_mas
     T = depth.shape[0]
     inp = prepare_inputs(sfm, depth, hand_mask, object_mask, cfg, pad_to, extra_dynamic)
     out = optimize(inp, cfg.scale, cfg.refine)
-    return finish(out, sfm, np.where(np.isfinite(depth), depth, 0.0), hand_mask, T, cfg, seed)
+    return finish(out, sfm, np.where(np.isfinite(depth), depth, 0.0), hand_mask, T, cfg, seed,
+                  object_mask=object_mask)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -280,7 +284,7 @@ def ate(est_cfw: np.ndarray, gt_cfw: np.ndarray, mask: np.ndarray) -> float:
 def oracle_labels(clip, cfg: ExtractionConfig = ExtractionConfig(), seed: int = 0) -> labels_lib.Labels:
     """Labels from GT depth, GT hand mask and GT poses with the same estimator (the target of the extraction)."""
     return labels_lib.extract_labels(clip.depth, clip.hand_mask, clip.K, clip.cam_from_world, None, None, 0, seed,
-                                     cfg.labels)
+                                     cfg.labels, object_mask=clip.object_mask)
 
 
 def landmark_scale(sfm: SfmResult, gt_depth: np.ndarray, static: np.ndarray) -> float:
