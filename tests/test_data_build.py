@@ -98,12 +98,17 @@ def test_batched_optimizer_mode_matches_per_clip(tmp_path):
 
 def test_label_trajectory_is_recorded_and_an_older_dataset_json_still_resumes(tmp_path):
     opts = OPTS | {"height": 160, "width": 200}  # enough object pixels to track (at 64 x 80 there are < 20)
-    cfg = build.BuildConfig(num_clips=1, source="analytic", source_options=opts, pycolmap_fraction=0.0,
+    cfg = build.BuildConfig(num_clips=2, source="analytic", source_options=opts, pycolmap_fraction=0.0,
                             refine_iterations=10, label_trajectory="part")
-    rep = build.build_dataset(str(tmp_path), cfg, workers=1, progress=False)
-    assert rep["kept"] == 1, rep["skipped_clips"]
-    meta = AffordanceDataset(str(tmp_path))[0]["meta"]
-    assert meta["extraction"]["label_source"] in ("part_rigid", "part_translation")
+    # batched with a pool: the part labels are computed in the workers (finalize jobs), the optimizer here
+    rep = build.build_dataset(str(tmp_path), cfg, workers=2, progress=False, optimizer="batched", batch_size=1)
+    assert rep["complete"] and rep["kept"] >= 1, rep["skipped_clips"]
+    ds = AffordanceDataset(str(tmp_path))
+    for k in range(len(ds)):
+        meta = ds[k]["meta"]
+        assert meta["extraction"]["label_source"] in ("part_rigid", "part_translation")
+        one = build.process_clip(meta["clip_id"], cfg)
+        np.testing.assert_allclose(ds[k]["trajectory"], one["sample"]["trajectory"], atol=1e-4)
     # another label source is another dataset
     other = build.BuildConfig(**{**cfg.to_json(), "label_trajectory": "hand", "inject_faults": {}})
     try:

@@ -325,6 +325,11 @@ def _prepare_job(job: tuple[int, dict]) -> dict[str, Any]:
     return prepare_clip(index, _config_from_json(cfg_json))
 
 
+def _finalize_job(job: tuple[dict, Any, dict]) -> dict[str, Any]:
+    prep, out, cfg_json = job
+    return finalize_clip(prep, out, _config_from_json(cfg_json))
+
+
 def _write_chunk(out_dir: str, j: int, cfg: BuildConfig, results: dict[int, dict]) -> dict[str, Any]:
     ids = list(range(j * cfg.shard_size, min((j + 1) * cfg.shard_size, cfg.num_clips)))
     samples, metas, skipped = [], [], []
@@ -363,7 +368,7 @@ def _build_batched(out_dir: str, cfg: BuildConfig, todo: list[int], pool_size: i
         if len(results[j]) == len(chunk_ids[j]):
             _write_chunk(out_dir, j, cfg, results.pop(j))
 
-    def flush(force: bool):
+    def flush(force: bool, finalize):
         while len(pending) >= batch_size or (force and pending):
             batch = pending[:batch_size]
             del pending[:batch_size]
@@ -372,29 +377,70 @@ def _build_batched(out_dir: str, cfg: BuildConfig, todo: list[int], pool_size: i
             out = pipeline.optimize_batch(pipeline.stack_inputs(items), ecfg.scale, ecfg.refine)
             out = jax.tree_util.tree_map(np.asarray, out)
             for k, prep in enumerate(batch):
-                record(finalize_clip(prep, jax.tree_util.tree_map(lambda x, k=k: x[k], out), cfg))
+                finalize(prep, jax.tree_util.tree_map(lambda x, k=k: x[k], out))
 
-    def handle(r):
-        if r["status"] == "prepared":
-            pending.append(r)
-            flush(False)
-        else:
-            record(r)
+    def finalize_here(prep, out_k):
+        record(finalize_clip(prep, out_k, cfg))
 
     jobs = [(i, cfg_json) for j in todo for i in chunk_ids[j]]
     if pool_size <= 1:
         _worker_init(root, keep_device=True)
         for job in jobs:
-            handle(_prepare_job(job))
-    else:
-        import multiprocessing as mp
+            r = _prepare_job(job)
+            if r["status"] == "prepared":
+                pending.append(r)
+                flush(False, finalize_here)
+            else:
+                record(r)
+        flush(True, finalize_here)
+        return
+    import multiprocessing as mp
+    import queue
 
-        with mp.get_context("spawn").Pool(pool_size, initializer=_worker_init, initargs=(root,)) as pool:
-            for r in pool.imap_unordered(_prepare_job, jobs):
-                handle(r)
-                if deadline is not None and time.perf_counter() > deadline:
-                    break  # leaving the block terminates the workers; unfinished chunks are not written
-    flush(True)
+    # Labels run in the workers too when they are costly (part tracking: about a second per clip), so this
+    # process only optimizes. Jobs are submitted a few per worker at a time, so that a finalize job never waits
+    # behind the whole list of prepare jobs.
+    offload = cfg.label_trajectory != "hand"
+    done: queue.Queue = queue.Queue()
+    in_flight = 0
+    next_job = iter(jobs)
+
+    with mp.get_context("spawn").Pool(pool_size, initializer=_worker_init, initargs=(root,)) as pool:
+        def submit(fn, arg):
+            nonlocal in_flight
+            in_flight += 1
+            pool.apply_async(fn, (arg,), callback=done.put,
+                             error_callback=lambda e: done.put({"status": "worker_error", "error": e}))
+
+        def finalize_in_pool(prep, out_k):
+            submit(_finalize_job, ({k: v for k, v in prep.items() if k != "inputs"}, out_k, cfg_json))
+
+        finalize = finalize_in_pool if offload else finalize_here
+        exhausted = False
+        while True:
+            while not exhausted and in_flight < 2 * pool_size:
+                job = next(next_job, None)
+                if job is None:
+                    exhausted = True
+                else:
+                    submit(_prepare_job, job)
+            if exhausted and not pending and in_flight == 0:
+                break
+            if in_flight == 0:  # every job is in; optimize the last, partial batch
+                flush(True, finalize)
+                continue
+            r = done.get()
+            in_flight -= 1
+            if r["status"] == "worker_error":
+                raise r["error"]
+            if r["status"] == "prepared":
+                pending.append(r)
+                flush(False, finalize)
+            else:
+                record(r)
+            if deadline is not None and time.perf_counter() > deadline:
+                flush(True, finalize_here)
+                return  # leaving the block terminates the workers; unfinished chunks are not written
 
 
 def build_dataset(out_dir: str, cfg: BuildConfig, workers: int = 0, progress: bool = True,
