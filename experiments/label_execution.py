@@ -69,12 +69,12 @@ def main(argv=None) -> dict:
         else:
             clip = make_demo(task, seed, cfg)
             c = clip.meta["contact_frame"]
-            clip.cam_from_world = clip.cam_from_world[c:]
-            lab = extract_labels(clip.depth[c:], clip.hand_mask[c:], clip.K, clip.cam_from_world,
+            lab = extract_labels(clip.depth[c:], clip.hand_mask[c:], clip.K, clip.cam_from_world[c:],
                                  cfg=LabelConfig(trajectory_source=args.trajectory), object_mask=clip.object_mask[c:])
             traj, source = lab.trajectory, lab.source
         inst = build_task(task, clip.meta["scene_seed"])
-        cam = np.asarray(clip.cam_from_world[0])  # the observation (contact) frame's camera
+        # the observation (contact) frame's camera: frame 0 of a trimmed pipeline clip, frame c of a full one
+        cam = np.asarray(clip.cam_from_world[0 if args.pipeline else c])
         grasp, normal = inst.handle_world(clip.meta["dof"][c])
         normal = normal / np.linalg.norm(normal)
         aff = Affordance(contact=(cam[:3, :3] @ grasp + cam[:3, 3])[None].astype(np.float32),
@@ -90,7 +90,8 @@ def main(argv=None) -> dict:
         rs = [r for r in rollouts if r["task"] == t]
         per_task[t] = {"n": len(rs), "success": sum(r["success"] for r in rs), "slip": sum(r["slip"] for r in rs),
                        "median_max_force_n": float(np.median([r["max_force_n"] for r in rs]))}
-    out = {"what": "demonstration labels (GT depth and poses) executed from the true grasp point in their own scenes",
+    labels_from = "the dataset builder's extraction" if args.pipeline else "GT depth and poses"
+    out = {"what": f"demonstration labels ({labels_from}) executed from the true grasp point in their own scenes",
            "config": vars(args), "per_task": per_task,
            "success": sum(r["success"] for r in rollouts), "slip": sum(r["slip"] for r in rollouts),
            "n": len(rollouts), "skipped": skipped, "rollouts": rollouts}

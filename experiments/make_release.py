@@ -81,11 +81,10 @@ def main(argv=None) -> dict:
         if ds_json.is_file():
             info["dataset_config"] = json.loads(ds_json.read_text()).get("build_config")
     sampler = {}
-    if args.base_release is not None:
-        if args.base_release not in releases:  # every model came from runs: read the base release's manifest only
-            releases[args.base_release] = (None, None,
-                                           json.loads((Path(args.base_release) / pretrained.RELEASE_FILE).read_text()))
-        sampler.update(releases[args.base_release][2].get("sampler", {}))
+    if args.base_release is not None:  # its manifest is loaded already unless every model came from a run
+        base = (releases[args.base_release][2] if args.base_release in releases
+                else json.loads((Path(args.base_release) / pretrained.RELEASE_FILE).read_text()))
+        sampler.update(base.get("sampler", {}))
     if args.smooth_sigma is not None:
         sampler["smooth_sigma"] = args.smooth_sigma
     manifest = pretrained.save_release(args.out, AffordanceParams(goal=goal, contact=contact, fine=fine_params),

@@ -247,23 +247,24 @@ def labels_from_hands(h: HandObservations, cam_from_world: np.ndarray, ds: np.nd
     ds = np.ones(T) if ds is None else np.asarray(ds, np.float64)
     o, g = h.obs_frame, h.goal_frame
     T0 = np.asarray(cam_from_world[o], np.float64)
+
+    def to_obs(i: int, p: np.ndarray) -> np.ndarray:  # frame i's camera coordinates (at ds = 1) -> frame o's
+        return transform(T0 @ np.linalg.inv(np.asarray(cam_from_world[i], np.float64)), p / ds[i])
+
     centres = np.full((T, 3), np.nan)
     for i in np.flatnonzero(h.valid):
-        T_0i = T0 @ np.linalg.inv(np.asarray(cam_from_world[i], np.float64))
-        centres[i] = transform(T_0i, h.centres[i] / ds[i])
-    T_0g = T0 @ np.linalg.inv(np.asarray(cam_from_world[g], np.float64))
-    goal = transform(T_0g, h.goal / ds[g])
+        centres[i] = to_obs(i, h.centres[i])
+    goal = to_obs(g, h.goal)
     path, path_valid, source = centres, h.valid, "hand"
     if cfg.trajectory_source == "part":
         if h.part is None:
             raise ValueError("LabelConfig.trajectory_source='part' but the hand observations carry no part points "
                              "(observe_hands was run with another LabelConfig)")
-        pts = [transform(T0 @ np.linalg.inv(np.asarray(cam_from_world[i], np.float64)), h.part[i] / ds[i])
-               if len(h.part[i]) else h.part[i] for i in range(T)]
+        pts = [to_obs(i, h.part[i]) if len(h.part[i]) else h.part[i] for i in range(T)]
         rs, ts, part_valid = part_motion.track_part(pts, o)
         anchor = part_motion.nearest_point(pts[o], centres[o])
         path, rigid = part_motion.contact_path(centres, rs, ts, anchor, o, cfg.part_min_rotation_deg)
-        path_valid = part_valid & (True if rigid else h.valid)
+        path_valid = part_valid if rigid else part_valid & h.valid
         source = "part_rigid" if rigid else "part_translation"
         # the goal points keep their place relative to the held point at the goal frame
         goal = goal + (path[g] - centres[g])

@@ -22,14 +22,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-
-def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares rigid motion (R (3, 3), t (3,)) with ``dst ~ src @ R.T + t`` for paired (N, 3) points."""
-    ms, md = src.mean(0), dst.mean(0)
-    u, _, vt = np.linalg.svd((src - ms).T @ (dst - md))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return r, md - r @ ms
+from vidbot_jax.extraction.sfm import sim3_align
 
 
 def trimmed_icp(src: np.ndarray, dst: np.ndarray, r0: np.ndarray, t0: np.ndarray, iterations: int = 40,
@@ -43,7 +36,7 @@ def trimmed_icp(src: np.ndarray, dst: np.ndarray, r0: np.ndarray, t0: np.ndarray
     for _ in range(iterations):
         d, j = tree.query(moved)
         keep = d <= np.quantile(d, trim)
-        r, t = kabsch(src[keep], dst[j[keep]])
+        _, r, t = sim3_align(src[keep], dst[j[keep]], with_scale=False)
         new = src @ r.T + t
         step = float(np.mean(np.linalg.norm(new - moved, axis=1)))
         moved = new
