@@ -21,6 +21,10 @@
 #   PYCOLMAP_FRACTION (0.05)   share of clips through real pycolmap (0: none, where the wheel is not installed)
 #   LABEL_TRAJECTORY (hand)   the labels' trajectory: hand (the hand centre's path, the original) | part (the held
 #       part point's path under the part's tracked motion; experiments/README.md)
+#   MODELS (goal contact fine)   the models trained here; the others are taken from BASE_RELEASE (default
+#       INIT_FROM) when the release is packed (e.g. MODELS="goal fine" INIT_FROM=assets/checkpoints to fine-tune
+#       on new labels the two models that depend on the trajectory labels)
+#   X0_SKIP (1)   train the fine model with the preconditioned output (vidbot train fine --x0-skip; the release's)
 #   SMALL=1   tiny models (a CPU dry run of the whole script)
 # The three trainings run concurrently on the one GPU (each takes a share of its memory: the goal predictor at
 # 256x448 needs about 0.65 GB of activations per sample, so its batch is 32).
@@ -47,6 +51,13 @@ VRB_STEPS=${VRB_STEPS:-2000}
 OCTO=${OCTO:-1}
 OCTO_STEPS=${OCTO_STEPS:-2000}
 DATA=${DATA:-$OUT_ROOT/dataset}
+MODELS=${MODELS:-goal contact fine}
+BASE_RELEASE=${BASE_RELEASE:-${INIT_FROM:-}}
+X0_SKIP=${X0_SKIP:-1}
+for m in $MODELS; do case $m in goal|contact|fine) ;; *) echo "MODELS: unknown model $m (goal contact fine)"; exit 2 ;; esac; done
+case " $MODELS " in *" goal "*" contact "*" fine "*) ;; *)
+  if [ -z "$BASE_RELEASE" ]; then echo "MODELS=\"$MODELS\" needs BASE_RELEASE (or INIT_FROM) for the others"; exit 2; fi ;;
+esac
 SMALL_FLAG=""
 if [ "${SMALL:-0}" = "1" ]; then SMALL_FLAG="--small"; fi
 PYTHON=${PYTHON:-python}
@@ -59,16 +70,25 @@ export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$OUT_ROOT/jax_cach
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 hw_flag() { if [ -n "$1" ]; then echo "--resize-hw $1"; fi; }
 init_flag() { case $1 in goal|contact|fine) if [ -n "${INIT_FROM:-}" ]; then echo "--init-from $INIT_FROM"; fi ;; esac; }
+skip_flag() { if [ "$1" = "fine" ] && [ "$X0_SKIP" = "1" ]; then echo "--x0-skip"; fi; }
+wants() { case " $MODELS " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
 train() {  # model steps batch memory-fraction out-dir budget hw
   XLA_PYTHON_CLIENT_MEM_FRACTION=$4 $VIDBOT train "$1" --out-dir "$5" --data "$DATA" --steps "$2" \
     --batch-size "$3" --seed "$SEED" --warmup-steps "$WARMUP" --log-every 50 --checkpoint-every 100000 \
-    --time-budget-s "$6" $(hw_flag "$7") $(init_flag "$1") $SMALL_FLAG
+    --time-budget-s "$6" $(hw_flag "$7") $(init_flag "$1") $(skip_flag "$1") $SMALL_FLAG
 }
 train_all() {  # out-root budget: the three trainings concurrently on the one GPU
-  train goal "$GOAL_STEPS" "$COARSE_BATCH" 0.38 "$1/goal" "$2" "$GOAL_HW" > "$1/goal.log" 2>&1 & p1=$!
-  train contact "$CONTACT_STEPS" "$COARSE_BATCH" 0.28 "$1/contact" "$2" "$CONTACT_HW" > "$1/contact.log" 2>&1 & p2=$!
-  train fine "$FINE_STEPS" "$FINE_BATCH" 0.22 "$1/fine" "$2" "" > "$1/fine.log" 2>&1 & p3=$!
-  local extra=()
+  local main=() extra=()
+  if wants goal; then
+    train goal "$GOAL_STEPS" "$COARSE_BATCH" 0.38 "$1/goal" "$2" "$GOAL_HW" > "$1/goal.log" 2>&1 & main+=($!)
+  fi
+  if wants contact; then
+    train contact "$CONTACT_STEPS" "$COARSE_BATCH" 0.28 "$1/contact" "$2" "$CONTACT_HW" > "$1/contact.log" 2>&1 &
+    main+=($!)
+  fi
+  if wants fine; then
+    train fine "$FINE_STEPS" "$FINE_BATCH" 0.22 "$1/fine" "$2" "" > "$1/fine.log" 2>&1 & main+=($!)
+  fi
   if [ "$VRB" = "1" ]; then
     train vrb "$VRB_STEPS" "$COARSE_BATCH" 0.04 "$1/vrb" "$2" "" > "$1/vrb.log" 2>&1 & extra+=($!)
   fi
@@ -79,9 +99,7 @@ train_all() {  # out-root budget: the three trainings concurrently on the one GP
   fi
   local rc=0
   for p in "${extra[@]}"; do wait "$p" || echo "a baseline's training failed (see its log)"; done
-  wait $p1 || rc=1
-  wait $p2 || rc=1
-  wait $p3 || rc=1
+  for p in "${main[@]}"; do wait "$p" || rc=1; done
   return $rc
 }
 
@@ -132,7 +150,10 @@ train_all "$OUT_ROOT" "$TRAIN_BUDGET" || status=1
 t2=$(date +%s)
 echo "{\"build_wall_s\": $((t1 - t0)), \"warm_wait_s\": $((t1b - t1)), \"train_wall_s\": $((t2 - t1b))}" \
   > "$OUT_ROOT/build_time.json"
-for m in goal contact fine; do tail -c 1500 "$OUT_ROOT/$m.log"; done
+for m in $MODELS; do tail -c 1500 "$OUT_ROOT/$m.log"; done
 if [ $status -ne 0 ]; then echo "a training run failed"; exit 1; fi
-$PYTHON experiments/make_release.py --goal "$OUT_ROOT/goal" --contact "$OUT_ROOT/contact" --fine "$OUT_ROOT/fine" \
-  --out "$OUT_ROOT/release" --dataset "$DATA" --note "experiments/train_release.sh CLIPS=$CLIPS FRAMES=$FRAMES SEED=$SEED INIT_FROM=${INIT_FROM:-}"
+release_args=()
+for m in $MODELS; do release_args+=("--$m" "$OUT_ROOT/$m"); done
+if [ -n "$BASE_RELEASE" ]; then release_args+=(--base-release "$BASE_RELEASE"); fi
+$PYTHON experiments/make_release.py "${release_args[@]}" --out "$OUT_ROOT/release" --dataset "$DATA" \
+  --note "experiments/train_release.sh CLIPS=$CLIPS FRAMES=$FRAMES SEED=$SEED INIT_FROM=${INIT_FROM:-} MODELS=$MODELS LABEL_TRAJECTORY=${LABEL_TRAJECTORY:-hand}"

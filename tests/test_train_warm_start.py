@@ -60,6 +60,20 @@ def test_release_params_names_a_folder_without_a_release(tmp_path):
         warm_start.release_params(tmp_path, "goal")
 
 
+def test_release_params_refuses_a_fine_run_without_the_releases_preconditioning():
+    # the shipped fine model is preconditioned (skip_schedule_steps = 100): a warm start without --x0-skip would
+    # silently train its parameters as another function
+    import dataclasses
+
+    from vidbot_jax import fine, pretrained
+
+    rel = pretrained.default_release_dir()
+    with pytest.raises(ValueError, match="skip_schedule_steps=100.*pass --x0-skip"):
+        warm_start.release_params(rel, "fine", fine.FineConfig())
+    params = warm_start.release_params(rel, "fine", dataclasses.replace(fine.FineConfig(), skip_schedule_steps=100))
+    assert jax.tree_util.tree_leaves(params)
+
+
 def test_cli_rejects_init_from_for_a_baseline(tmp_path):
     r = CliRunner().invoke(app, ["train", "vrb", "--out-dir", str(tmp_path / "x"), "--data", str(tmp_path),
                                  "--init-from", str(tmp_path)])

@@ -49,6 +49,10 @@ class LabelConfig:
       part_points: at most this many part points per frame are tracked (uniform subsample).
       part_min_rotation_deg: ``"part"``: a part that turns less than this over the clip is taken to translate
         (the hand centre then carries the translation; see :func:`part_motion.contact_path`).
+      part_icp_iterations / part_icp_tol: ``"part"``: ICP iterations per frame at most, and its stopping step
+        (metres, mean point motion). 1,000 points, 20 iterations and 0.1 mm label a clip 3-5x faster than 2,000,
+        40 and 0.01 mm, and move its trajectory by 0.5-3 cm, as much as another random subsample of the part's
+        points does (measured in experiments/README.md).
     """
 
     horizon: int = 80
@@ -61,8 +65,10 @@ class LabelConfig:
     max_depth: float = 3.0
     front_window: float | None = 0.08
     trajectory_source: str = "hand"
-    part_points: int = 2000
+    part_points: int = 1000
     part_min_rotation_deg: float = 15.0
+    part_icp_iterations: int = 20
+    part_icp_tol: float = 1e-4
 
     def __post_init__(self):
         if self.trajectory_source not in TRAJECTORY_SOURCES:
@@ -261,7 +267,8 @@ def labels_from_hands(h: HandObservations, cam_from_world: np.ndarray, ds: np.nd
             raise ValueError("LabelConfig.trajectory_source='part' but the hand observations carry no part points "
                              "(observe_hands was run with another LabelConfig)")
         pts = [to_obs(i, h.part[i]) if len(h.part[i]) else h.part[i] for i in range(T)]
-        rs, ts, part_valid = part_motion.track_part(pts, o)
+        rs, ts, part_valid = part_motion.track_part(pts, o, iterations=cfg.part_icp_iterations,
+                                                     tol=cfg.part_icp_tol)
         anchor = part_motion.nearest_point(pts[o], centres[o])
         path, rigid = part_motion.contact_path(centres, rs, ts, anchor, o, cfg.part_min_rotation_deg)
         path_valid = part_valid if rigid else part_valid & h.valid

@@ -51,13 +51,14 @@ def rotation_angle_deg(r: np.ndarray) -> float:
 
 
 def track_part(points: list[np.ndarray], obs_frame: int = 0, min_points: int = 50, iterations: int = 40,
-               trim: float = 0.8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               trim: float = 0.8, tol: float = 1e-5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rigid motion of the part from the observation frame to every frame.
 
     Args:
       points: T arrays (N_i, 3) of part points, all in the observation frame's camera coordinates.
       obs_frame: the reference frame (its motion is the identity).
       min_points: frames with fewer points keep the previous frame's estimate and are marked invalid.
+      iterations / trim / tol: :func:`trimmed_icp`'s, per frame.
 
     Returns (R (T, 3, 3), t (T, 3), valid (T,) bool): ``p_i ~ R_i p_obs + t_i``.
     Raises ``ValueError`` if the observation frame has fewer than ``min_points`` part points.
@@ -75,7 +76,7 @@ def track_part(points: list[np.ndarray], obs_frame: int = 0, min_points: int = 5
         r, t = np.eye(3), np.zeros(3)
         for i in order:
             if len(points[i]) >= min_points:
-                r, t = trimmed_icp(src, points[i], r, t, iterations, trim)
+                r, t = trimmed_icp(src, points[i], r, t, iterations, trim, tol)
                 valid[i] = True
             rs[i], ts[i] = r, t
     return rs, ts, valid

@@ -137,7 +137,7 @@ def train_fine_main(
                        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
     config = {"task": jsonable(task), "train": jsonable(cfg), "data": {"data": str(data), "format": "dataset"},
               "num_samples": len(ds), "devices": [str(d) for d in jax.devices()]}
-    init = release_params(init_from, "fine") if init_from is not None else None
+    init = release_params(init_from, "fine", model_cfg) if init_from is not None else None
     config["init_from"] = None if init_from is None else str(init_from)
     result = fit(task, ds, cfg, Path(out_dir), config, resume=resume, stop_after=stop_after,
                  time_budget_s=time_budget_s, progress=progress, init_params=init)

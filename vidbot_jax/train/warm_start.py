@@ -16,15 +16,24 @@ from vidbot_jax.train.coarse_step import TrainConfig, as_transformation
 from vidbot_jax.train.state import TrainState
 
 
-def release_params(directory: str | Path, kind: str) -> dict:
+def release_params(directory: str | Path, kind: str, model_config: Any = None) -> dict:
     """The float32 parameters of model ``kind`` ("goal" | "contact" | "fine") in a release folder (warm starts).
-    ValueError if the folder holds no release."""
+    ValueError if the folder holds no release, or if ``model_config`` (the run's config of that model) differs
+    from the release's in a field that changes what the parameters compute without changing their shapes
+    (the fine model's output preconditioning, ``skip_schedule_steps``: warm-starting a preconditioned release
+    without ``--x0-skip`` would train it as a different function)."""
     from vidbot_jax import pretrained
 
     try:
-        _, params, _ = pretrained.load_release(directory)
+        config, params, _ = pretrained.load_release(directory)
     except (FileNotFoundError, ValueError) as e:
         raise ValueError(f"--init-from {directory}: {e}") from None
+    if kind == "fine" and model_config is not None:
+        want, got = model_config.skip_schedule_steps, config.fine.skip_schedule_steps
+        if want != got:
+            hint = "pass --x0-skip" if got else "drop --x0-skip"
+            raise ValueError(f"--init-from {directory}: its fine model has skip_schedule_steps={got}, this run "
+                             f"{want} (the output preconditioning); {hint}")
     return getattr(params, kind)
 
 
