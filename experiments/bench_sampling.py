@@ -42,7 +42,9 @@ def build_observation(rng, K, h, w, res_net, res_guide, n_hand):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--batch", type=int, default=195)
-    ap.add_argument("--chunk", type=int, default=15, help="observations per vmapped chunk")
+    ap.add_argument("--chunk", type=int, default=65,
+                    help="observations per vmapped chunk (195 = 3 x 65; on an H100 15 / 39 / 65 took 6.0 / 5.2 / "
+                         "4.9 s for 195 observations, BENCHMARKS.md)")
     ap.add_argument("--dtype", default="float32")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--guide-wrt", default="noisy")

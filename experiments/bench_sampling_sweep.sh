@@ -4,22 +4,24 @@
 #
 #   OUT=/some/dir bash experiments/bench_sampling_sweep.sh
 #
-# Knobs: PYTHON, REPEATS (3), LIMIT (per configuration, s; 120), CONFIGS (names below, in order).
+# Knobs: PYTHON, REPEATS (3), LIMIT (per configuration, s; 160), CONFIGS (names below, in order). The benchmark's
+# default chunk is 65 observations (195 = 3 x 65); chunk15 / chunk39 are the smaller ones measured before.
 set -uo pipefail
 OUT=${OUT:-results/bench_sampling_sweep}
 PYTHON=${PYTHON:-python}
 REPEATS=${REPEATS:-3}
-LIMIT=${LIMIT:-120}
+LIMIT=${LIMIT:-160}  # one configuration took 90-130 s on an H100 (two compilations, three passes)
 mkdir -p "$OUT"
 # All listed command types, WHILE and CONDITIONAL included: the K-step loop then runs as one CUDA graph.
 GRAPH_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE"
-CONFIGS=${CONFIGS:-base unroll4 chunk39 chunk65 graphs graphs_unroll4}
+CONFIGS=${CONFIGS:-base graphs unroll4 graphs_unroll4 chunk39 chunk15}
 for c in $CONFIGS; do
   flags="" extra=()
   case $c in
     base) ;;
     unroll2) extra=(--unroll 2) ;;
     unroll4) extra=(--unroll 4) ;;
+    chunk15) extra=(--chunk 15) ;;
     chunk39) extra=(--chunk 39) ;;
     chunk65) extra=(--chunk 65) ;;
     graphs) flags=$GRAPH_FLAGS ;;
