@@ -93,10 +93,10 @@ def main(argv=None) -> dict:
     gts = [oracle_affordance(t.instance, t.cam_from_world, H=int(np.shape(t.aff.trajectory)[-2])) for t in trials]
     results = {}
     for v in VARIANTS:
-        swapped = [dataclasses.replace(t, aff=swap(t.aff, g, v)) for t, g in zip(trials, gts)]
+        swapped = [dataclasses.replace(t, aff=swap(t.aff, g, v)) for t, g in zip(trials, gts, strict=True)]
         results[v] = run_trials(swapped, backend=args.backend)
     rows = []
-    for i, (t, g) in enumerate(zip(trials, gts)):
+    for i, (t, g) in enumerate(zip(trials, gts, strict=True)):
         rows.append({"task": t.task_id, "view": t.view, "trial": t.trial, **errors(t.aff, g),
                      **{f"{v}_success": bool(results[v][i]["success"]) for v in VARIANTS},
                      **{f"{v}_slip": bool(results[v][i]["slip"]) for v in VARIANTS}})
