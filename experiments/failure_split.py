@@ -87,19 +87,23 @@ def main(argv=None) -> dict:
 
     from envs.evaluate import collect_trials, run_trials
     from envs.policies import oracle_affordance
+    from envs.tasks import parse_tasks
 
-    trials = collect_trials(args.policy, tasks=args.tasks, trials=args.trials, views=args.views, seed=args.seed,
-                            render=not args.no_render)
-    gts = [oracle_affordance(t.instance, t.cam_from_world, H=int(np.shape(t.aff.trajectory)[-2])) for t in trials]
-    results = {}
-    for v in VARIANTS:
-        swapped = [dataclasses.replace(t, aff=swap(t.aff, g, v)) for t, g in zip(trials, gts, strict=True)]
-        results[v] = run_trials(swapped, backend=args.backend)
     rows = []
-    for i, (t, g) in enumerate(zip(trials, gts, strict=True)):
-        rows.append({"task": t.task_id, "view": t.view, "trial": t.trial, **errors(t.aff, g),
-                     **{f"{v}_success": bool(results[v][i]["success"]) for v in VARIANTS},
-                     **{f"{v}_slip": bool(results[v][i]["slip"]) for v in VARIANTS}})
+
+    def split_task(task_id: str) -> None:
+        trials = collect_trials(args.policy, tasks=task_id, trials=args.trials, views=args.views, seed=args.seed,
+                                render=not args.no_render)
+        gts = [oracle_affordance(t.instance, t.cam_from_world, H=int(np.shape(t.aff.trajectory)[-2]))
+               for t in trials]
+        results = {}
+        for v in VARIANTS:
+            swapped = [dataclasses.replace(t, aff=swap(t.aff, g, v)) for t, g in zip(trials, gts, strict=True)]
+            results[v] = run_trials(swapped, backend=args.backend)
+        for i, (t, g) in enumerate(zip(trials, gts, strict=True)):
+            rows.append({"task": t.task_id, "view": t.view, "trial": t.trial, **errors(t.aff, g),
+                         **{f"{v}_success": bool(results[v][i]["success"]) for v in VARIANTS},
+                         **{f"{v}_slip": bool(results[v][i]["slip"]) for v in VARIANTS}})
 
     def summary(rs):
         out = {"n": len(rs)}
@@ -110,14 +114,20 @@ def main(argv=None) -> dict:
             out[f"median_{k}"] = float(np.median([r[k] for r in rs]))
         return out
 
-    tasks = sorted({r["task"] for r in rows})
-    res = {"what": "model failures split by swapping in the true contact or the true trajectory",
-           "config": vars(args), "per_task": {tk: summary([r for r in rows if r["task"] == tk]) for tk in tasks},
-           "overall": summary(rows), "rows": rows}
-    text = json.dumps(res, indent=1)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text)
+    def report() -> dict:
+        tasks = sorted({r["task"] for r in rows})
+        res = {"what": "model failures split by swapping in the true contact or the true trajectory",
+               "config": vars(args), "per_task": {tk: summary([r for r in rows if r["task"] == tk]) for tk in tasks},
+               "overall": summary(rows), "rows": rows}
+        if args.out:  # rewritten after every task, so that a run cut short keeps what it measured
+            Path(args.out).write_text(json.dumps(res, indent=1))
+        return res
+
+    # the tasks one after the other (the model's CPU predict takes minutes per view)
+    for spec in parse_tasks(args.tasks):
+        split_task(spec.task_id)
+        res = report()
+    print(json.dumps(res, indent=1))
     return res
 
 
