@@ -51,8 +51,19 @@ def swap(model_aff, gt_aff, variant: str):
     raise ValueError(f"variant must be one of {VARIANTS}; got {variant!r}")
 
 
+def path_deviation(path: np.ndarray, ref: np.ndarray) -> float:
+    """Largest distance (same units) of a (H, 3) ``path``'s waypoints from the (M, 3) polyline ``ref``: the
+    geometric error, blind to how the path is paced along the way (the waypoint-wise error is not)."""
+    a, b = ref[:-1], ref[1:]
+    ab = b - a
+    t = np.einsum("hmk,mk->hm", path[:, None] - a[None], ab) / np.maximum(np.einsum("mk,mk->m", ab, ab), 1e-18)
+    closest = a[None] + np.clip(t, 0.0, 1.0)[..., None] * ab[None]
+    return float(np.max(np.min(np.linalg.norm(path[:, None] - closest, axis=-1), axis=1)))
+
+
 def errors(model_aff, gt_aff) -> dict:
-    """Contact (cm), approach (deg) and displacement (largest, end; cm) errors of a batch-of-1 affordance."""
+    """Contact (cm), approach (deg) and displacement errors (cm) of a batch-of-1 affordance: waypoint-wise
+    (largest, end) and geometric (largest distance from the true path, both started at the origin)."""
     mc, gc = np.asarray(model_aff.contact[0], np.float64), np.asarray(gt_aff.contact[0], np.float64)
     ma, ga = np.asarray(model_aff.approach[0], np.float64), np.asarray(gt_aff.approach[0], np.float64)
     mt, gt = np.asarray(model_aff.trajectory[0], np.float64), np.asarray(gt_aff.trajectory[0], np.float64)
@@ -64,6 +75,7 @@ def errors(model_aff, gt_aff) -> dict:
             "approach_deg": float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))),
             "displacement_max_cm": float(100 * np.max(np.linalg.norm(dm - dg, axis=1))),
             "displacement_end_cm": float(100 * np.linalg.norm(dm[-1] - dg[-1])),
+            "path_deviation_cm": float(100 * path_deviation(dm, dg)),
             "path_length_ratio": float(np.linalg.norm(dm[-1]) / max(np.linalg.norm(dg[-1]), 1e-9))}
 
 
@@ -110,7 +122,8 @@ def main(argv=None) -> dict:
         for v in VARIANTS:
             out[f"{v}_success"] = int(sum(r[f"{v}_success"] for r in rs))
             out[f"{v}_slip"] = int(sum(r[f"{v}_slip"] for r in rs))
-        for k in ("contact_cm", "approach_deg", "displacement_max_cm", "displacement_end_cm", "path_length_ratio"):
+        for k in ("contact_cm", "approach_deg", "displacement_max_cm", "displacement_end_cm", "path_deviation_cm",
+                  "path_length_ratio"):
             out[f"median_{k}"] = float(np.median([r[k] for r in rs]))
         return out
 

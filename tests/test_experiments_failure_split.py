@@ -28,6 +28,17 @@ def test_swap_keeps_each_sides_part_and_starts_the_displacement_at_the_contact()
         failure_split.swap(m, g, "both")
 
 
+def test_path_deviation_ignores_the_pace_along_the_path():
+    import failure_split
+
+    s = np.linspace(0.0, 1.0, 20)[:, None]
+    line = s * np.array([[0.3, 0.0, 0.0]])
+    assert failure_split.path_deviation(line, line) < 1e-12
+    assert failure_split.path_deviation((s ** 3) * np.array([[0.3, 0.0, 0.0]]), line) < 1e-12  # another pace
+    bent = line + np.array([[0.0, 0.05, 0.0]]) * np.sin(np.pi * s)
+    assert abs(failure_split.path_deviation(bent, line) - 0.05) < 1e-3
+
+
 def test_a_still_policy_fails_by_its_trajectory_not_its_contact():
     import failure_split
 
