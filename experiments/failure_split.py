@@ -11,7 +11,8 @@ affordances in the same scene (CPU MuJoCo or MJX), swapping the model's parts fo
 - ``oracle``: both true.
 
 Also reports, per trial, the contact error (cm), the approach error (degrees) and the trajectory's displacement
-error against the true path (largest and end-point, cm), all in the observation camera frame.
+error against the true path (waypoint-wise: largest and end-point; geometric: the largest distance from the true
+path; cm; see :func:`errors`), all in the observation camera frame.
 
     python experiments/failure_split.py --tasks T01,T04,T05,T06,T08,T09 --views 0,1,2 --trials 1 --backend cpu
 
