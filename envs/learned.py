@@ -1,6 +1,7 @@
 """The learned VidBot policy for the benchmark: an envs ``Observation`` -> ``vidbot_jax.affordance.predict``.
 
-Registered policies: ``vidbot`` (the full model) and ``vidbot-V1`` .. ``vidbot-V5`` (the ablations of Table 2).
+Registered policies: ``vidbot`` (the full model), ``vidbot-V1`` .. ``vidbot-V5`` (the ablations of Table 2) and
+the diagnostic ``vidbot-truegoal`` (the full model guided to the true end point; needs the task instance).
 They load the shipped checkpoint (``assets/checkpoints``, or ``$VIDBOT_CHECKPOINT``) once per process.
 
 A policy call answers ``trials`` queries of one observation at once: the observation is batched ``trials`` times
@@ -87,15 +88,22 @@ def _shared_instruction(observations) -> str:
 
 
 def predict_observation(observation, key, *, trials: int = 1, ablation: str = "full", gripper: str = "franka",
-                        checkpoint: str | None = None, base_config=None):
-    """-> ``vidbot_jax.affordance.Affordance`` with leading axis ``trials`` for one envs observation."""
+                        checkpoint: str | None = None, base_config=None, goal_point=None):
+    """-> ``vidbot_jax.affordance.Affordance`` with leading axis ``trials`` for one envs observation.
+
+    ``goal_point``: optional (3,) camera-frame point (metres) that replaces every J_goal candidate (a diagnostic:
+    the true end point, see ``vidbot-truegoal``); the fine model's goal condition stays the predicted one."""
     from vidbot_jax import affordance
 
     cfg, params, weights = _model_for(observation.instruction, checkpoint, base_config, ablation)
     obs = model_observation(observation, cfg.goal)
     batch = jax.tree.map(lambda a: np.repeat(np.asarray(a), trials, axis=0), obs)
     hands = hand_points(gripper, cfg.hand_points)
-    return affordance.predict(params, batch, hands, key, weights, cfg)
+    goal_points = None
+    if goal_point is not None:
+        g = affordance.num_goal_candidates(cfg)
+        goal_points = np.broadcast_to(np.asarray(goal_point, np.float32).reshape(1, 1, 3), (trials, g, 3))
+    return affordance.predict(params, batch, hands, key, weights, cfg, goal_points=goal_points)
 
 
 def predict_observations(observations, key, *, ablation: str = "full", gripper: str = "franka",
@@ -179,6 +187,24 @@ def make_policy(ablation: str = "full"):
     return policy
 
 
+def true_goal_point(task, cam_from_world) -> np.ndarray:
+    """(3,) the true path's end point (the grasp point at the task's goal DoF), camera frame, metres."""
+    from envs.policies import oracle_affordance
+
+    return np.asarray(oracle_affordance(task, cam_from_world).trajectory[0, -1])
+
+
+def true_goal_policy(observation, task, key, trials: int = 1, top_k: int = 1) -> Affordance:
+    """Diagnostic, not a method: the full model with J_goal's candidates replaced by the true end point, so that
+    its failures are those of the path to a right goal (``experiments/README.md``, the failure split)."""
+    aff = predict_observation(observation, key, trials=trials, gripper=_gripper_name(task),
+                              goal_point=true_goal_point(task, observation.cam_from_world))
+    return to_env_affordance(aff, top_k)
+
+
+true_goal_policy.batched_trials = True
+
 register_policy("vidbot")(make_policy("full"))
 for _v in ("V1", "V2", "V3", "V4", "V5"):
     register_policy(f"vidbot-{_v}")(make_policy(_v))
+register_policy("vidbot-truegoal")(true_goal_policy)

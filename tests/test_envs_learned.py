@@ -41,3 +41,27 @@ def test_predict_rows_draws_each_row_as_it_would_alone(tmp_path):
         learned.predict_rows(obs, keys[:1], checkpoint=rel, base_config=base)
     with pytest.raises(ValueError, match="NaN"):
         learned.predict_rows(obs, keys, checkpoint=rel, base_config=base, goal_points=pts * np.nan)
+
+
+def test_true_goal_point_is_the_oracle_end_and_replaces_the_goal_candidates(tmp_path):
+    from test_infer import make_tiny_release
+
+    from envs.policies import oracle_world
+
+    inst = build_task("T06", 0, "franka")
+    ob = observe(inst, 0)
+    g = learned.true_goal_point(inst, ob.cam_from_world)
+    T = np.asarray(ob.cam_from_world)
+    c_w, _, tau_w = oracle_world(inst)
+    np.testing.assert_allclose(T[:3, :3].T @ (g - T[:3, 3]), tau_w[-1], atol=1e-5)
+    # the drawer's grasp point travels by the task's goal opening (0.35 m pull, DESIGN §7) or more
+    assert np.linalg.norm(tau_w[-1] - c_w) >= 0.35 - 1e-6
+
+    rel = str(make_tiny_release(tmp_path / "release"))
+    cfg = learned.load_model(rel)[0]
+    base = dataclasses.replace(reduced_config(cfg, num_samples=2, collision="field", hand_points=32), num_steps=3)
+    key = jax.random.PRNGKey(3)
+    one = learned.predict_observation(ob, key, checkpoint=rel, base_config=base, goal_point=g)
+    pts = np.broadcast_to(g, (1, affordance.num_goal_candidates(base), 3))
+    ref = learned.predict_observations([ob], key, checkpoint=rel, base_config=base, goal_points=pts)
+    np.testing.assert_allclose(np.asarray(one.trajectories), np.asarray(ref.trajectories), atol=2e-4)
