@@ -1,7 +1,8 @@
 """The learned VidBot policy for the benchmark: an envs ``Observation`` -> ``vidbot_jax.affordance.predict``.
 
 Registered policies: ``vidbot`` (the full model), ``vidbot-V1`` .. ``vidbot-V5`` (the ablations of Table 2) and
-the diagnostic ``vidbot-truegoal`` (the full model guided to the true end point; needs the task instance).
+the diagnostic ``vidbot-truegoal`` (the full model conditioned and guided on the true end point; needs the task
+instance).
 They load the shipped checkpoint (``assets/checkpoints``, or ``$VIDBOT_CHECKPOINT``) once per process.
 
 A policy call answers ``trials`` queries of one observation at once: the observation is batched ``trials`` times
@@ -91,19 +92,21 @@ def predict_observation(observation, key, *, trials: int = 1, ablation: str = "f
                         checkpoint: str | None = None, base_config=None, goal_point=None):
     """-> ``vidbot_jax.affordance.Affordance`` with leading axis ``trials`` for one envs observation.
 
-    ``goal_point``: optional (3,) camera-frame point (metres) that replaces every J_goal candidate (a diagnostic:
-    the true end point, see ``vidbot-truegoal``); the fine model's goal condition stays the predicted one."""
+    ``goal_point``: optional (3,) camera-frame point (metres) that replaces every J_goal candidate and the fine
+    model's goal condition (a diagnostic: the true end point, see ``vidbot-truegoal``)."""
     from vidbot_jax import affordance
 
     cfg, params, weights = _model_for(observation.instruction, checkpoint, base_config, ablation)
     obs = model_observation(observation, cfg.goal)
     batch = jax.tree.map(lambda a: np.repeat(np.asarray(a), trials, axis=0), obs)
     hands = hand_points(gripper, cfg.hand_points)
-    goal_points = None
+    goal_points = goal_condition = None
     if goal_point is not None:
         g = affordance.num_goal_candidates(cfg)
         goal_points = np.broadcast_to(np.asarray(goal_point, np.float32).reshape(1, 1, 3), (trials, g, 3))
-    return affordance.predict(params, batch, hands, key, weights, cfg, goal_points=goal_points)
+        goal_condition = np.broadcast_to(np.asarray(goal_point, np.float32).reshape(1, 3), (trials, 3))
+    return affordance.predict(params, batch, hands, key, weights, cfg, goal_points=goal_points,
+                              goal_condition=goal_condition)
 
 
 def predict_observations(observations, key, *, ablation: str = "full", gripper: str = "franka",
@@ -195,8 +198,8 @@ def true_goal_point(task, cam_from_world) -> np.ndarray:
 
 
 def true_goal_policy(observation, task, key, trials: int = 1, top_k: int = 1) -> Affordance:
-    """Diagnostic, not a method: the full model with J_goal's candidates replaced by the true end point, so that
-    its failures are those of the path to a right goal (``experiments/README.md``, the failure split)."""
+    """Diagnostic, not a method: the full model with its goal condition and J_goal's candidates replaced by the
+    true end point, so that its failures are the fine stage's (``experiments/README.md``, the failure split)."""
     aff = predict_observation(observation, key, trials=trials, gripper=_gripper_name(task),
                               goal_point=true_goal_point(task, observation.cam_from_world))
     return to_env_affordance(aff, top_k)

@@ -64,4 +64,15 @@ def test_true_goal_point_is_the_oracle_end_and_replaces_the_goal_candidates(tmp_
     one = learned.predict_observation(ob, key, checkpoint=rel, base_config=base, goal_point=g)
     pts = np.broadcast_to(g, (1, affordance.num_goal_candidates(base), 3))
     ref = learned.predict_observations([ob], key, checkpoint=rel, base_config=base, goal_points=pts)
-    np.testing.assert_allclose(np.asarray(one.trajectories), np.asarray(ref.trajectories), atol=2e-4)
+    np.testing.assert_allclose(np.asarray(one.goal[0]), g, atol=1e-6)  # the condition is the true end point
+    assert np.abs(np.asarray(one.goal) - np.asarray(ref.goal)).max() > 1e-3  # not the predicted goal
+    # the trajectory cube and the condition moved with the goal, so the samples differ from J_goal-only ones
+    assert np.abs(np.asarray(one.trajectories) - np.asarray(ref.trajectories)).max() > 1e-4
+    with pytest.raises(ValueError, match="goal_condition must have shape"):
+        affordance.predict(*_predict_args(rel, base, ob), goal_condition=np.zeros((2, 3), np.float32))
+
+
+def _predict_args(rel, cfg, ob):
+    cfg_, params, weights = learned._model_for(ob.instruction, rel, cfg, "full")
+    obs = learned.model_observation(ob, cfg_.goal)
+    return params, obs, learned.hand_points("franka", cfg_.hand_points), jax.random.PRNGKey(0), weights, cfg_

@@ -163,6 +163,7 @@ def predict(
     config: AffordanceConfig,
     goal_points: Array | None = None,
     use_goal_points: Array | None = None,
+    goal_condition: Array | None = None,
 ) -> Affordance:
     """Batched inference: ``obs`` with leading axis B -> :class:`Affordance` with leading axis B.
 
@@ -176,6 +177,9 @@ def predict(
       goal_points: optional (B, G, 3) camera-frame points that replace J_goal's goal candidates where
         ``use_goal_points`` (B,) bool is set (test-time guidance from a buffer of reached end points, §4.5);
         G = :func:`num_goal_candidates`. The fine model's goal condition stays the predicted goal.
+      goal_condition: optional (B, 3) camera-frame point that replaces the predicted best goal as the fine
+        model's goal condition (and the trajectory cube's goal; not J_goal's candidates): a diagnostic that
+        isolates the fine stage from the goal predictor. Ignored by V1 (no goal conditioning).
 
     The ablations V2-V4 only zero a guidance weight, so they run the full model's compiled program.
     """
@@ -196,7 +200,15 @@ def predict(
         if not isinstance(goal_points, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(goal_points))):
             raise ValueError("goal_points contains NaN or inf values")
         override = (jnp.asarray(goal_points, jnp.float32), jnp.asarray(use_goal_points, bool))
-    return _predict(params, obs, hand_points, key, weights, config, override)
+    if goal_condition is not None:
+        b = obs.rgb.shape[0]
+        if tuple(np.shape(goal_condition)) != (b, 3):
+            raise ValueError(f"goal_condition must have shape ({b}, 3) (camera frame, metres); got "
+                             f"{tuple(np.shape(goal_condition))}")
+        if not isinstance(goal_condition, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(goal_condition))):
+            raise ValueError("goal_condition contains NaN or inf values")
+        goal_condition = jnp.asarray(goal_condition, jnp.float32)
+    return _predict(params, obs, hand_points, key, weights, config, override, goal_condition)
 
 
 def num_goal_candidates(config: AffordanceConfig) -> int:
@@ -205,7 +217,8 @@ def num_goal_candidates(config: AffordanceConfig) -> int:
 
 
 @partial(jax.jit, static_argnames=("config",))
-def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, goal_override=None) -> Affordance:
+def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, goal_override=None,
+             goal_condition=None) -> Affordance:
     b = obs.rgb.shape[0]
     key_coarse, key_obs = jax.random.split(key)
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key_obs, i), 3))(jnp.arange(b))
@@ -220,6 +233,8 @@ def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, g
     contact = pred.contact.best
     goal = pred.goal.best
     use_goal = config.ablation != "V1"
+    if goal_condition is not None:
+        goal = goal_condition
     goal_cond = goal if use_goal else contact
     crops = jax.vmap(lambda o: object_crop(o, config.fine.object_crop))(obs)
     model = fine.FineModel(config.fine)
