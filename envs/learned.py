@@ -1,8 +1,8 @@
 """The learned VidBot policy for the benchmark: an envs ``Observation`` -> ``vidbot_jax.affordance.predict``.
 
 Registered policies: ``vidbot`` (the full model), ``vidbot-V1`` .. ``vidbot-V5`` (the ablations of Table 2) and
-the diagnostic ``vidbot-truegoal`` (the full model conditioned and guided on the true end point; needs the task
-instance).
+the diagnostics ``vidbot-truegoal`` (the full model conditioned and guided on the true end point) and
+``vidbot-truecoarse`` (also started from the true grasp point: the fine stage alone); both need the task instance.
 They load the shipped checkpoint (``assets/checkpoints``, or ``$VIDBOT_CHECKPOINT``) once per process.
 
 A policy call answers ``trials`` queries of one observation at once: the observation is batched ``trials`` times
@@ -89,11 +89,12 @@ def _shared_instruction(observations) -> str:
 
 
 def predict_observation(observation, key, *, trials: int = 1, ablation: str = "full", gripper: str = "franka",
-                        checkpoint: str | None = None, base_config=None, goal_point=None):
+                        checkpoint: str | None = None, base_config=None, goal_point=None, contact_point=None):
     """-> ``vidbot_jax.affordance.Affordance`` with leading axis ``trials`` for one envs observation.
 
     ``goal_point``: optional (3,) camera-frame point (metres) that replaces every J_goal candidate and the fine
-    model's goal condition (a diagnostic: the true end point, see ``vidbot-truegoal``)."""
+    model's goal condition (a diagnostic: the true end point, see ``vidbot-truegoal``); ``contact_point``
+    likewise (3,) replaces the contact samples and the best contact (``vidbot-truecoarse``)."""
     from vidbot_jax import affordance
 
     cfg, params, weights = _model_for(observation.instruction, checkpoint, base_config, ablation)
@@ -105,8 +106,11 @@ def predict_observation(observation, key, *, trials: int = 1, ablation: str = "f
         g = affordance.num_goal_candidates(cfg)
         goal_points = np.broadcast_to(np.asarray(goal_point, np.float32).reshape(1, 1, 3), (trials, g, 3))
         goal_condition = np.broadcast_to(np.asarray(goal_point, np.float32).reshape(1, 3), (trials, 3))
+    contact_condition = None
+    if contact_point is not None:
+        contact_condition = np.broadcast_to(np.asarray(contact_point, np.float32).reshape(1, 3), (trials, 3))
     return affordance.predict(params, batch, hands, key, weights, cfg, goal_points=goal_points,
-                              goal_condition=goal_condition)
+                              goal_condition=goal_condition, contact_condition=contact_condition)
 
 
 def predict_observations(observations, key, *, ablation: str = "full", gripper: str = "franka",
@@ -207,7 +211,22 @@ def true_goal_policy(observation, task, key, trials: int = 1, top_k: int = 1) ->
 
 true_goal_policy.batched_trials = True
 
+
+def true_coarse_policy(observation, task, key, trials: int = 1, top_k: int = 1) -> Affordance:
+    """Diagnostic, not a method: the fine stage alone, given the true grasp point as its contact and the true end
+    point as its goal (condition and J_goal), so that its failures are the fine model's and the guidance's."""
+    from envs.policies import oracle_affordance
+
+    gt = oracle_affordance(task, observation.cam_from_world)
+    aff = predict_observation(observation, key, trials=trials, gripper=_gripper_name(task),
+                              goal_point=np.asarray(gt.trajectory[0, -1]), contact_point=np.asarray(gt.contact[0]))
+    return to_env_affordance(aff, top_k)
+
+
+true_coarse_policy.batched_trials = True
+
 register_policy("vidbot")(make_policy("full"))
 for _v in ("V1", "V2", "V3", "V4", "V5"):
     register_policy(f"vidbot-{_v}")(make_policy(_v))
 register_policy("vidbot-truegoal")(true_goal_policy)
+register_policy("vidbot-truecoarse")(true_coarse_policy)

@@ -164,6 +164,7 @@ def predict(
     goal_points: Array | None = None,
     use_goal_points: Array | None = None,
     goal_condition: Array | None = None,
+    contact_condition: Array | None = None,
 ) -> Affordance:
     """Batched inference: ``obs`` with leading axis B -> :class:`Affordance` with leading axis B.
 
@@ -180,6 +181,8 @@ def predict(
       goal_condition: optional (B, 3) camera-frame point that replaces the predicted best goal as the fine
         model's goal condition (and the trajectory cube's goal; not J_goal's candidates): a diagnostic that
         isolates the fine stage from the goal predictor. Ignored by V1 (no goal conditioning).
+      contact_condition: optional (B, 3) camera-frame point that replaces every contact sample and the best
+        contact (the start point, the grasp normal's site, the fine model's contact condition): a diagnostic.
 
     The ablations V2-V4 only zero a guidance weight, so they run the full model's compiled program.
     """
@@ -201,14 +204,18 @@ def predict(
             raise ValueError("goal_points contains NaN or inf values")
         override = (jnp.asarray(goal_points, jnp.float32), jnp.asarray(use_goal_points, bool))
     if goal_condition is not None:
-        b = obs.rgb.shape[0]
-        if tuple(np.shape(goal_condition)) != (b, 3):
-            raise ValueError(f"goal_condition must have shape ({b}, 3) (camera frame, metres); got "
-                             f"{tuple(np.shape(goal_condition))}")
-        if not isinstance(goal_condition, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(goal_condition))):
-            raise ValueError("goal_condition contains NaN or inf values")
-        goal_condition = jnp.asarray(goal_condition, jnp.float32)
-    return _predict(params, obs, hand_points, key, weights, config, override, goal_condition)
+        goal_condition = _checked_point(goal_condition, obs.rgb.shape[0], "goal_condition")
+    if contact_condition is not None:
+        contact_condition = _checked_point(contact_condition, obs.rgb.shape[0], "contact_condition")
+    return _predict(params, obs, hand_points, key, weights, config, override, goal_condition, contact_condition)
+
+
+def _checked_point(x, b: int, name: str) -> Array:
+    if tuple(np.shape(x)) != (b, 3):
+        raise ValueError(f"{name} must have shape ({b}, 3) (camera frame, metres); got {tuple(np.shape(x))}")
+    if not isinstance(x, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(x))):
+        raise ValueError(f"{name} contains NaN or inf values")
+    return jnp.asarray(x, jnp.float32)
 
 
 def num_goal_candidates(config: AffordanceConfig) -> int:
@@ -218,12 +225,17 @@ def num_goal_candidates(config: AffordanceConfig) -> int:
 
 @partial(jax.jit, static_argnames=("config",))
 def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, goal_override=None,
-             goal_condition=None) -> Affordance:
+             goal_condition=None, contact_condition=None) -> Affordance:
     b = obs.rgb.shape[0]
     key_coarse, key_obs = jax.random.split(key)
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key_obs, i), 3))(jnp.arange(b))
     pred = coarse.predict_coarse(params.goal, params.contact, obs, key_coarse, goal_cfg=config.goal,
                                  contact_cfg=config.contact, readout=config.readout)
+    if contact_condition is not None:
+        pc = pred.contact
+        pred = pred.replace(contact=pc.replace(
+            best=contact_condition, points=jnp.broadcast_to(contact_condition[:, None], pc.points.shape),
+            depth_found=jnp.ones_like(pc.depth_found)))
     scene, normal, net_vol = jax.vmap(
         lambda o, c, g, k: _observation_scene(o, c, g, hand_points, k, config))(obs, pred.contact, pred.goal,
                                                                                 keys[:, 0])
