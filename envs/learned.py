@@ -101,16 +101,13 @@ def predict_observation(observation, key, *, trials: int = 1, ablation: str = "f
     obs = model_observation(observation, cfg.goal)
     batch = jax.tree.map(lambda a: np.repeat(np.asarray(a), trials, axis=0), obs)
     hands = hand_points(gripper, cfg.hand_points)
-    goal_points = goal_condition = None
-    if goal_point is not None:
-        g = affordance.num_goal_candidates(cfg)
-        goal_points = np.broadcast_to(np.asarray(goal_point, np.float32).reshape(1, 1, 3), (trials, g, 3))
-        goal_condition = np.broadcast_to(np.asarray(goal_point, np.float32).reshape(1, 3), (trials, 3))
-    contact_condition = None
-    if contact_point is not None:
-        contact_condition = np.broadcast_to(np.asarray(contact_point, np.float32).reshape(1, 3), (trials, 3))
-    return affordance.predict(params, batch, hands, key, weights, cfg, goal_points=goal_points,
-                              goal_condition=goal_condition, contact_condition=contact_condition)
+
+    def per_trial(p, *middle):  # (3,) -> (trials, *middle, 3)
+        return None if p is None else np.broadcast_to(np.asarray(p, np.float32), (trials, *middle, 3))
+
+    return affordance.predict(params, batch, hands, key, weights, cfg,
+                              goal_points=per_trial(goal_point, affordance.num_goal_candidates(cfg)),
+                              goal_condition=per_trial(goal_point), contact_condition=per_trial(contact_point))
 
 
 def predict_observations(observations, key, *, ablation: str = "full", gripper: str = "franka",
@@ -201,32 +198,26 @@ def true_goal_point(task, cam_from_world) -> np.ndarray:
     return np.asarray(oracle_affordance(task, cam_from_world).trajectory[0, -1])
 
 
-def true_goal_policy(observation, task, key, trials: int = 1, top_k: int = 1) -> Affordance:
-    """Diagnostic, not a method: the full model with its goal condition and J_goal's candidates replaced by the
-    true end point, so that its failures are the fine stage's (``experiments/README.md``, the failure split)."""
-    aff = predict_observation(observation, key, trials=trials, gripper=_gripper_name(task),
-                              goal_point=true_goal_point(task, observation.cam_from_world))
-    return to_env_affordance(aff, top_k)
-
-
-true_goal_policy.batched_trials = True
-
-
-def true_coarse_policy(observation, task, key, trials: int = 1, top_k: int = 1) -> Affordance:
-    """Diagnostic, not a method: the fine stage alone, given the true grasp point as its contact and the true end
-    point as its goal (condition and J_goal), so that its failures are the fine model's and the guidance's."""
+def make_true_input_policy(true_contact: bool):
+    """Diagnostics, not methods: the model with its goal condition and J_goal's candidates replaced by the true
+    end point (``vidbot-truegoal``), and with ``true_contact`` also its contact by the true grasp point
+    (``vidbot-truecoarse``: the fine stage alone), so that the remaining failures are the later stages'
+    (``experiments/README.md``, the coarse stage on the benchmark scenes)."""
     from envs.policies import oracle_affordance
 
-    gt = oracle_affordance(task, observation.cam_from_world)
-    aff = predict_observation(observation, key, trials=trials, gripper=_gripper_name(task),
-                              goal_point=np.asarray(gt.trajectory[0, -1]), contact_point=np.asarray(gt.contact[0]))
-    return to_env_affordance(aff, top_k)
+    def policy(observation, task, key, trials: int = 1, top_k: int = 1) -> Affordance:
+        gt = oracle_affordance(task, observation.cam_from_world)
+        aff = predict_observation(observation, key, trials=trials, gripper=_gripper_name(task),
+                                  goal_point=np.asarray(gt.trajectory[0, -1]),
+                                  contact_point=np.asarray(gt.contact[0]) if true_contact else None)
+        return to_env_affordance(aff, top_k)
 
+    policy.batched_trials = True
+    return policy
 
-true_coarse_policy.batched_trials = True
 
 register_policy("vidbot")(make_policy("full"))
 for _v in ("V1", "V2", "V3", "V4", "V5"):
     register_policy(f"vidbot-{_v}")(make_policy(_v))
-register_policy("vidbot-truegoal")(true_goal_policy)
-register_policy("vidbot-truecoarse")(true_coarse_policy)
+register_policy("vidbot-truegoal")(make_true_input_policy(true_contact=False))
+register_policy("vidbot-truecoarse")(make_true_input_policy(true_contact=True))

@@ -65,6 +65,7 @@ def main(argv=None) -> dict:
         raise ValueError(f"--draws must be >= 1; got {args.draws}")
 
     import jax
+    from tqdm.auto import tqdm
 
     from envs import learned
     from envs.cameras import observe
@@ -79,8 +80,6 @@ def main(argv=None) -> dict:
                                                          contact_cfg=cfg.contact, readout=cfg.readout))
     root = jax.random.PRNGKey(args.seed)
     rows = []
-    from tqdm.auto import tqdm
-
     specs, views = parse_tasks(args.tasks), parse_views(args.views)
     for ti, spec in enumerate(tqdm(specs, desc="coarse accuracy", unit="task")):
         inst = build_task(spec.task_id, args.seed, "franka")
@@ -94,11 +93,9 @@ def main(argv=None) -> dict:
                                c_true, g_true) for k in range(args.draws)]
             rows.append({"task": spec.task_id, "view": v,
                          **{m: float(np.median([p[m] for p in per])) for m in METRICS}})
+    per_task = {s.task_id: summarise([r for r in rows if r["task"] == s.task_id]) for s in specs}
     res = {"what": "coarse-stage errors on the benchmark scenes (cm, camera frame; medians over draws)",
-           "config": vars(args),
-           "per_task": {t: summarise([r for r in rows if r["task"] == t]) for t in dict.fromkeys(r["task"]
-                                                                                              for r in rows)},
-           "overall": summarise(rows), "rows": rows}
+           "config": vars(args), "per_task": per_task, "overall": summarise(rows), "rows": rows}
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=1))
     print(json.dumps(res, indent=1))

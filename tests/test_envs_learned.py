@@ -46,7 +46,7 @@ def test_predict_rows_draws_each_row_as_it_would_alone(tmp_path):
 def test_true_goal_point_is_the_oracle_end_and_replaces_the_goal_candidates(tmp_path):
     from test_infer import make_tiny_release
 
-    from envs.policies import oracle_world
+    from envs.policies import oracle_affordance, oracle_world
 
     inst = build_task("T06", 0, "franka")
     ob = observe(inst, 0)
@@ -72,7 +72,7 @@ def test_true_goal_point_is_the_oracle_end_and_replaces_the_goal_candidates(tmp_
         affordance.predict(*_predict_args(rel, base, ob), goal_condition=np.zeros((2, 3), np.float32))
 
     # the true contact too: every trajectory starts there (start-point inpainting) and it is the reported contact
-    c = np.asarray(oracle_affordance_of(inst, ob).contact[0])
+    c = np.asarray(oracle_affordance(inst, ob.cam_from_world).contact[0])
     both = learned.predict_observation(ob, key, checkpoint=rel, base_config=base, goal_point=g, contact_point=c)
     np.testing.assert_allclose(np.asarray(both.contact[0]), c, atol=1e-6)
     np.testing.assert_allclose(np.asarray(both.trajectories[0, :, 0]), np.broadcast_to(c, (2, 3)), atol=1e-4)
@@ -84,9 +84,3 @@ def _predict_args(rel, cfg, ob):
     cfg_, params, weights = learned._model_for(ob.instruction, rel, cfg, "full")
     obs = learned.model_observation(ob, cfg_.goal)
     return params, obs, learned.hand_points("franka", cfg_.hand_points), jax.random.PRNGKey(0), weights, cfg_
-
-
-def oracle_affordance_of(inst, ob):
-    from envs.policies import oracle_affordance
-
-    return oracle_affordance(inst, ob.cam_from_world)

@@ -200,8 +200,7 @@ def predict(
             use_goal_points = np.ones((b,), bool)
         if tuple(np.shape(use_goal_points)) != (b,):
             raise ValueError(f"use_goal_points must have shape ({b},); got {tuple(np.shape(use_goal_points))}")
-        if not isinstance(goal_points, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(goal_points))):
-            raise ValueError("goal_points contains NaN or inf values")
+        _require_finite(goal_points, "goal_points")
         override = (jnp.asarray(goal_points, jnp.float32), jnp.asarray(use_goal_points, bool))
     if goal_condition is not None:
         goal_condition = _checked_point(goal_condition, obs.rgb.shape[0], "goal_condition")
@@ -210,11 +209,17 @@ def predict(
     return _predict(params, obs, hand_points, key, weights, config, override, goal_condition, contact_condition)
 
 
-def _checked_point(x, b: int, name: str) -> Array:
-    if tuple(np.shape(x)) != (b, 3):
-        raise ValueError(f"{name} must have shape ({b}, 3) (camera frame, metres); got {tuple(np.shape(x))}")
+def _require_finite(x, name: str) -> None:
+    """Raises on NaN / inf in a concrete array (a traced one cannot be inspected here)."""
     if not isinstance(x, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(x))):
         raise ValueError(f"{name} contains NaN or inf values")
+
+
+def _checked_point(x, b: int, name: str) -> Array:
+    """A (B, 3) camera-frame point override, validated -> float32."""
+    if tuple(np.shape(x)) != (b, 3):
+        raise ValueError(f"{name} must have shape ({b}, 3) (camera frame, metres); got {tuple(np.shape(x))}")
+    _require_finite(x, name)
     return jnp.asarray(x, jnp.float32)
 
 
