@@ -16,13 +16,19 @@ import argparse
 import dataclasses
 import json
 import os
+import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vidbot_jax import diffusion, fine, geometry, guidance, raycast, tsdf
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import trace_summary  # noqa: E402
+
+from vidbot_jax import diffusion, fine, geometry, guidance, raycast, tsdf  # noqa: E402
 
 
 def build_observation(rng, K, h, w, res_net, res_guide, n_hand):
@@ -52,6 +58,10 @@ def main() -> None:
     ap.add_argument("--unroll", type=int, default=1, help="denoising steps per compiled loop iteration")
     ap.add_argument("--smooth-sigma", type=float, default=0.0,
                     help="SamplerConfig.smooth_sigma (the shipped release's sampler setting; 0: off)")
+    ap.add_argument("--profile-dir", default="",
+                    help="also trace one single-observation call (after warm-up) into this folder and report its "
+                         "per-op device time (experiments/trace_summary.py)")
+    ap.add_argument("--skip-throughput", action="store_true", help="latency only (no 195-observation pass)")
     ap.add_argument("--small", action="store_true")
     args = ap.parse_args()
 
@@ -105,7 +115,7 @@ def main() -> None:
                      sl(goal), sl(contact) + 0.001 * i, jax.tree.map(sl, scene), keys)
 
     res = {}
-    for bsz, label in ((1, "single"), (b, "chunk")):
+    for bsz, label in ((1, "single"),) + (() if args.skip_throughput else ((b, "chunk"),)):
         t0 = time.perf_counter()
         jax.block_until_ready(call(0, bsz))
         compile_s = time.perf_counter() - t0
@@ -120,15 +130,20 @@ def main() -> None:
                       "first_call_s": compile_s, "recompiled_on_new_inputs": infer._cache_size() != size,
                       "final_cost_mean": float(out.total_cost.mean()),
                       "finite": bool(jnp.isfinite(out.trajectories).all())}
-    chunks = -(-args.batch // b)
-    walls = []
-    for rep in range(2):
-        t = time.perf_counter()
-        outs = [call(1000 * rep + c, b) for c in range(chunks)]  # dispatched asynchronously, one sync at the end
-        jax.block_until_ready(outs)
-        walls.append(time.perf_counter() - t)
-    res["throughput"] = {"observations": chunks * b, "chunks": chunks, "wall_s": float(min(walls)),
-                         "ms_per_observation": float(min(walls) / (chunks * b) * 1e3)}
+    if args.profile_dir:
+        with jax.profiler.trace(args.profile_dir, create_perfetto_trace=True):
+            jax.block_until_ready(call(10_000, 1))
+        res["profile_single"] = trace_summary.summarize(args.profile_dir, top=30)
+    if not args.skip_throughput:
+        chunks = -(-args.batch // b)
+        walls = []
+        for rep in range(2):
+            t = time.perf_counter()
+            outs = [call(1000 * rep + c, b) for c in range(chunks)]  # dispatched asynchronously, one sync at the end
+            jax.block_until_ready(outs)
+            walls.append(time.perf_counter() - t)
+        res["throughput"] = {"observations": chunks * b, "chunks": chunks, "wall_s": float(min(walls)),
+                             "ms_per_observation": float(min(walls) / (chunks * b) * 1e3)}
     dev = jax.devices()[0]
     print(json.dumps({"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
                       "date": time.strftime("%Y-%m-%d"), "dtype": args.dtype, "guide_wrt": args.guide_wrt,
