@@ -260,7 +260,8 @@ def make_demo(task_id: str, seed: int, cfg: DemoConfig = DemoConfig()):
         c = int(mo["contact_frame"])  # the observation frame: contact starts here
         pose_scene(c, False)
         rend.set_camera(world_from_cam[c], view.fovy)
-        rgb0_clean, _, _ = rend.render_all()
+        rgb0_clean, depth0_clean, geom0 = rend.render_all()
+        mask0_clean = np.where(geom0 >= 0, labels[np.clip(geom0, 0, None)], 0) == SEG_PART
     finally:
         rend.close()
     meta = {
@@ -272,6 +273,7 @@ def make_demo(task_id: str, seed: int, cfg: DemoConfig = DemoConfig()):
     }
     return synthetic.Clip(rgb=rgb, depth=depth, hand_mask=hand_mask, object_mask=obj_mask, K=K, cam_from_world=cfw,
                           hand_world=mo["hand"], object_world=obj_world, rgb0_clean=rgb0_clean,
+                          depth0_clean=depth0_clean, object_mask0_clean=mask0_clean,
                           instruction=spec.instruction, meta=meta)
 
 

@@ -217,7 +217,9 @@ def prepare_clip(index: int, cfg: BuildConfig) -> dict[str, Any]:
     return {
         "clip_id": int(index), "status": "prepared", "seeds": seeds, "sfm_backend": backend, "T": int(T),
         "inputs": packed | rest, "hands": hands, "registered": res_sfm.registered, "K": res_sfm.K,
-        "rgb0": st.rgb0_inpainted, "depth0": depth[0], "object_mask0": st.object_mask[0],
+        # the model's inputs are the hand-less frame's (noise.py): no hand depth, no hand-shaped mask hole
+        "rgb0": st.rgb0_inpainted, "depth0": np.where(np.isfinite(st.depth0_inpainted), st.depth0_inpainted, 0.0),
+        "object_mask0": st.object_mask0_inpainted,
         "instruction": clip.instruction, "task": clip.meta.get("task", ""), "num_frames": int(clip.num_frames),
         "time_prepare_s": time.perf_counter() - t0,
     }

@@ -7,7 +7,15 @@ into what those models would output:
   bias field x per-pixel noise, with edge artefacts (flying pixels blended across depth discontinuities) and
   holes (missing depth = 0);
 - hand / object masks with per-frame random dilation or erosion;
-- the hand-less first frame by ``cv2.inpaint`` over the (dilated) hand mask, or the clean render as an option.
+- the hand-less first frame by ``cv2.inpaint`` over the (dilated) hand mask, or the clean render as an option;
+- the hand-less first frame's depth and object mask, what the depth and segmentation models give on that
+  inpainted frame (the paper's model inputs are the inpainted colour and *its* depth, §3.2). Without them the
+  training inputs carry the hand: a hand-shaped hole in the object mask right at the contact, and the hand's
+  own depth. A contact predictor trained so learns to find the hole (measured in the eleventh session: on demo
+  clips it lands on the hand 11 times in 16 with the holed mask and 5 in 16 with the hand-less one), which no
+  test scene has. From the clip's hand-less render where the generator gives one (``Clip.depth0_clean`` /
+  ``object_mask0_clean``), with frame 0's depth scale error; otherwise the dilated hand region is filled
+  (depth by ``cv2.inpaint``, the mask closed over the hand inside the object's box).
 
 Every setting and every per-frame draw is returned in a JSON-serialisable record for the clip's metadata.
 """
@@ -63,6 +71,28 @@ class StandinConfig:
     inpaint: str = "cv2"  # "cv2" (cv2.inpaint TELEA over the dilated hand mask) or "clean" (the hand-less render)
     inpaint_dilate: int = 4
     inpaint_radius: float = 5.0
+
+
+def _fill_hand_region(depth0: np.ndarray, object_mask0: np.ndarray, hand_mask0: np.ndarray, dilate: int,
+                      radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Fallback hand-less depth (H, W) and object mask (H, W) of frame 0 when the clip has no hand-less render:
+    depth inpainted (cv2 TELEA, in millimetres) over the dilated hand, the object mask extended over the
+    dilated hand within the object's box (so that the hand leaves no hole or notch in it)."""
+    hand = cv2.dilate(np.asarray(hand_mask0, np.uint8), _disk(dilate)) > 0 if dilate > 0 else np.asarray(hand_mask0)
+    d = np.asarray(depth0, np.float32)
+    fill = (hand | (d <= 0)).astype(np.uint8)
+    mm = np.clip(d * 1000.0, 0, 65535).astype(np.uint16)
+    filled = cv2.inpaint(mm, fill, radius, cv2.INPAINT_TELEA).astype(np.float32) / 1000.0
+    depth = np.where(hand, filled, d).astype(np.float32)
+    obj = np.asarray(object_mask0, bool)
+    mask = obj.copy()
+    if obj.any():
+        vs, us = np.nonzero(obj)
+        box = np.zeros_like(obj)
+        box[vs.min():vs.max() + 1, us.min():us.max() + 1] = True
+        grown = cv2.morphologyEx((obj | hand).astype(np.uint8), cv2.MORPH_CLOSE, _disk(max(dilate, 1))) > 0
+        mask = obj | (grown & hand & box)
+    return depth, mask
 
 
 def _disk(r: int) -> np.ndarray:
@@ -145,6 +175,8 @@ class Standins:
       depth: (T, H, W) float32 metric-depth stand-in, metres, 0 = missing.
       hand_mask, object_mask: (T, H, W) bool predicted masks.
       rgb0_inpainted: (H, W, 3) uint8 hand-less frame 0.
+      depth0_inpainted: (H, W) float32 metric-depth stand-in of the hand-less frame 0 (metres, 0 = missing).
+      object_mask0_inpainted: (H, W) bool object mask of the hand-less frame 0.
       record: settings and per-frame draws (JSON-serialisable).
     """
 
@@ -152,6 +184,8 @@ class Standins:
     hand_mask: np.ndarray
     object_mask: np.ndarray
     rgb0_inpainted: np.ndarray
+    depth0_inpainted: np.ndarray
+    object_mask0_inpainted: np.ndarray
     record: dict[str, Any]
 
 
@@ -168,5 +202,20 @@ def make_standins(clip, seed: int, cfg: StandinConfig = StandinConfig()) -> Stan
         rgb0 = inpaint_hand(clip.rgb[0], hand[0], cfg.inpaint_dilate, cfg.inpaint_radius)
     else:
         raise ValueError(f"inpaint must be 'cv2' or 'clean'; got {cfg.inpaint!r}")
-    record = {"seed": int(seed), "inpaint": cfg.inpaint, "depth": drec, "hand_mask": hrec, "object_mask": orec}
-    return Standins(depth=depth, hand_mask=hand, object_mask=obj, rgb0_inpainted=rgb0, record=record)
+    depth0_clean = getattr(clip, "depth0_clean", None)
+    mask0_clean = getattr(clip, "object_mask0_clean", None)
+    if depth0_clean is not None and mask0_clean is not None:
+        # The depth model run on the hand-less frame: frame 0's scale error, its own bias field and noise
+        # (a separate stream, so the clip's other draws do not change).
+        scale0 = DepthNoiseConfig(**{**dataclasses.asdict(cfg.depth), "scale_sigma": 0.0})
+        d0, _ = metric_depth_standin(np.asarray(depth0_clean, np.float32)[None] * drec["frame_scales"][0],
+                                     np.random.default_rng([seed, 1]), scale0)
+        m0, _ = noisy_masks(np.asarray(mask0_clean, bool)[None], np.random.default_rng([seed, 2]), cfg.mask)
+        depth0, mask0, obs_source = d0[0], m0[0], "hand-less render"
+    else:
+        depth0, mask0 = _fill_hand_region(depth[0], obj[0], hand[0], cfg.inpaint_dilate, cfg.inpaint_radius)
+        obs_source = "hand region filled"
+    record = {"seed": int(seed), "inpaint": cfg.inpaint, "depth": drec, "hand_mask": hrec, "object_mask": orec,
+              "observation_frame": obs_source}
+    return Standins(depth=depth, hand_mask=hand, object_mask=obj, rgb0_inpainted=rgb0, depth0_inpainted=depth0,
+                    object_mask0_inpainted=mask0, record=record)

@@ -54,6 +54,9 @@ class Clip:
       meta: seed and every sampled parameter (JSON-serialisable).
       dynamic_mask: optional (T, H, W) bool of other moving things (e.g. an articulated part's door); counted as
         non-static by the oracle, never as hand.
+      depth0_clean: optional (H, W) float32 GT z-depth of frame 0 without the hand (what a depth model sees in the
+        inpainted frame; metres, 0 = no surface).
+      object_mask0_clean: optional (H, W) bool GT object mask of frame 0 without the hand (no hand-shaped hole).
     """
 
     rgb: np.ndarray
@@ -68,6 +71,8 @@ class Clip:
     instruction: str
     meta: dict[str, Any]
     dynamic_mask: np.ndarray | None = None
+    depth0_clean: np.ndarray | None = None
+    object_mask0_clean: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -525,7 +530,7 @@ def make_clip(seed: int, cfg: SyntheticConfig = SyntheticConfig()) -> Clip:
         rend.data.mocap_pos[hand_mocap] = np.array([0.0, 0.0, -5.0])
         rend.data.mocap_pos[obj_mocap] = motion["object"][0]
         rend.set_camera(world_from_cam[0], fovy)
-        rgb0_clean, _, _ = rend.render_all()
+        rgb0_clean, depth0_clean, geom0 = rend.render_all()
     finally:
         rend.close()
     meta = {
@@ -539,7 +544,8 @@ def make_clip(seed: int, cfg: SyntheticConfig = SyntheticConfig()) -> Clip:
     }
     return Clip(rgb=rgb, depth=depth, hand_mask=hand_mask, object_mask=obj_mask, K=K,
                 cam_from_world=cam_from_world, hand_world=motion["hand"], object_world=motion["object"],
-                rgb0_clean=rgb0_clean, instruction=motion["instruction"], meta=meta)
+                rgb0_clean=rgb0_clean, instruction=motion["instruction"], meta=meta, depth0_clean=depth0_clean,
+                object_mask0_clean=np.isin(geom0, obj_geoms))
 
 
 # ----------------------------------------------------------------------------------------------------------
