@@ -24,6 +24,7 @@
 #   MODELS (goal contact fine)   the models trained here; the others are taken from BASE_RELEASE (default
 #       INIT_FROM) when the release is packed (e.g. MODELS="goal fine" INIT_FROM=assets/checkpoints to fine-tune
 #       on new labels the two models that depend on the trajectory labels)
+#   INPAINT (cv2)   the hand-less observation frame: cv2 (cv2.inpaint) | clean (the hand-less render; README)
 #   X0_SKIP (1)   train the fine model with the preconditioned output (vidbot train fine --x0-skip; the release's)
 #   SMALL=1   tiny models (a CPU dry run of the whole script)
 # The three trainings run concurrently on the one GPU (each takes a share of its memory: the goal predictor at
@@ -106,7 +107,7 @@ train_all() {  # out-root budget: the three trainings concurrently on the one GP
 t0=$(date +%s)
 $VIDBOT build-dataset --out-dir "$DATA" --num-clips "$CLIPS" --workers "$WORKERS" --seed "$SEED" --source demos \
   --frames "$FRAMES" --height 256 --width 448 --colmap-first-octave 0 --colmap-features 1024 --pycolmap-fraction "${PYCOLMAP_FRACTION:-0.05}" \
-  --label-trajectory "${LABEL_TRAJECTORY:-hand}" \
+  --label-trajectory "${LABEL_TRAJECTORY:-hand}" --inpaint "${INPAINT:-cv2}" \
   --time-budget-s "$BUILD_BUDGET" > "$OUT_ROOT/build.log" 2>&1 & pb=$!
 if [ "$WARM_COMPILE" = "1" ]; then
   # The compiled step depends on the shapes and configs only (not on the data), so one shard is enough.

@@ -295,6 +295,9 @@ def build_dataset(
                                                    "re-run to resume)."),
     label_trajectory: str = typer.Option("hand", help="hand: the hand centre's path (the original) | part: the held "
                                                       "part point's path under the part's tracked rigid motion."),
+    inpaint: str = typer.Option("cv2", help="The hand-less observation frame: cv2 (cv2.inpaint over the hand: "
+                                            "single-image, leaves a smooth patch at the contact) | clean (the "
+                                            "hand-less render, a stand-in for the paper's video inpainting)."),
 ) -> None:
     """Build a training dataset from human-hand demonstrations (parallel, progress bar, resumable)."""
     from vidbot_jax.data.build import build_dataset_main
@@ -305,7 +308,8 @@ def build_dataset(
                                     depth_scale_sigma=depth_scale_sigma, optimizer=optimizer,
                                     batch_size=batch_size, shard_size=shard_size, colmap_features=colmap_features,
                                     colmap_first_octave=colmap_first_octave, refine_iterations=refine_iterations,
-                                    time_budget_s=time_budget_s, label_trajectory=label_trajectory)
+                                    time_budget_s=time_budget_s, label_trajectory=label_trajectory,
+                                    inpaint=inpaint)
     except ValueError as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e

@@ -87,6 +87,8 @@ class BuildConfig:
     def __post_init__(self):
         from vidbot_jax.extraction.labels import TRAJECTORY_SOURCES
 
+        if self.inpaint not in ("cv2", "clean"):
+            raise ValueError(f"inpaint must be 'cv2' or 'clean'; got {self.inpaint!r}")
         if self.label_trajectory not in TRAJECTORY_SOURCES:
             raise ValueError(f"label_trajectory must be one of {TRAJECTORY_SOURCES}; got {self.label_trajectory!r}")
 
