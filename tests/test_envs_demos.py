@@ -29,6 +29,15 @@ def test_demo_clip_ground_truth(task_id):
     assert np.abs(clip.rgb0_clean[clip.hand_mask[0]].astype(int) - clip.rgb[0][clip.hand_mask[0]]).mean() > 5
     # and the clip goes through the extraction (fast SfM backend)
     st = noise.make_standins(clip, 1)
+    # the model's inputs are the hand-less frame's: the part's mask has no hand-shaped hole, and the depth under
+    # the hand is the scene's (frame 0's scale error, a few % of noise), not the hand's
+    hand_on_part = clip.hand_mask[0] & clip.object_mask0_clean
+    assert st.record["observation_frame"] == "hand-less render" and hand_on_part.sum() > 5
+    assert st.object_mask0_inpainted[hand_on_part].mean() > 0.9 and not clip.object_mask[0][hand_on_part].any()
+    under = clip.hand_mask[0] & (clip.depth0_clean > 0) & (st.depth0_inpainted > 0)
+    rel = st.depth0_inpainted[under] / (clip.depth0_clean[under] * st.record["depth"]["frame_scales"][0])
+    assert np.median(np.abs(rel - 1)) < 0.05
+    assert np.median(clip.depth0_clean[under] - clip.depth[0][under]) > 0.01  # the hand is in front of the part
     gt_static = pipeline.static_mask(clip.hand_mask, clip.object_mask, 5)
     res_sfm = sfm.fast_sfm(clip.K, clip.cam_from_world, clip.depth, gt_static, 2)
     res = pipeline.extract(res_sfm, st.depth, st.hand_mask, st.object_mask)

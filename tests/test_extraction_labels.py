@@ -112,6 +112,20 @@ def test_mask_noise_and_inpainting():
     assert np.abs(inp[m[0]].astype(int) - 100).max() < 20
 
 
+def test_hand_region_fill_removes_the_hole_and_the_hand_depth():
+    """Without a hand-less render, the observation frame's depth and mask are filled over the (dilated) hand."""
+    depth = np.full((40, 40), 2.0, np.float32)
+    obj = np.zeros((40, 40), bool)
+    obj[10:30, 5:35] = True
+    hand = np.zeros((40, 40), bool)
+    hand[15:25, 15:25] = True  # in front of the object, inside its box
+    depth[hand] = 1.6
+    obj_holed = obj & ~hand
+    d0, m0 = noise._fill_hand_region(depth, obj_holed, hand, dilate=2, radius=5.0)
+    assert np.abs(d0[hand] - 2.0).max() < 0.02 and (d0[:12] == depth[:12]).all()  # away from the dilated hand
+    assert m0[hand].all() and not m0[:8].any()  # the hole is closed; nothing is added outside the object's box
+
+
 def test_synthetic_clip_ground_truth_is_consistent():
     cfg = synthetic.SyntheticConfig(num_frames=4, height=64, width=80, texture_size=64)
     clip = synthetic.make_clip(5, cfg)
@@ -123,5 +137,9 @@ def test_synthetic_clip_ground_truth_is_consistent():
         R, t = clip.cam_from_world[i, :3, :3], clip.cam_from_world[i, :3, 3]
         world = (pts - t) @ R
         assert np.linalg.norm(np.median(world, 0) - clip.hand_world[i]) < 0.06
-    # the clean frame 0 has no hand and equals the render elsewhere
+    # the clean frame 0 has no hand and equals the render elsewhere; so do its depth and object mask
     assert np.abs(clip.rgb0_clean[~clip.hand_mask[0]].astype(int) - clip.rgb[0][~clip.hand_mask[0]]).mean() < 3
+    away = ~clip.hand_mask[0]
+    assert np.abs(clip.depth0_clean[away] - clip.depth[0][away]).max() < 1e-4
+    assert (clip.object_mask0_clean[away] == clip.object_mask[0][away]).all()
+    assert (clip.depth0_clean[clip.hand_mask[0]] > clip.depth[0][clip.hand_mask[0]]).mean() > 0.9
