@@ -121,7 +121,7 @@ def test_hand_region_fill_removes_the_hole_and_the_hand_depth():
     hand[15:25, 15:25] = True  # in front of the object, inside its box
     depth[hand] = 1.6
     obj_holed = obj & ~hand
-    d0, m0 = noise._fill_hand_region(depth, obj_holed, hand, dilate=2, radius=5.0)
+    d0, m0 = noise.fill_hand_region(depth, obj_holed, hand, dilate=2, radius=5.0)
     assert np.abs(d0[hand] - 2.0).max() < 0.02 and (d0[:12] == depth[:12]).all()  # away from the dilated hand
     assert m0[hand].all() and not m0[:8].any()  # the hole is closed; nothing is added outside the object's box
 

@@ -57,6 +57,11 @@ def test_extract_main_with_epic_fields(small_clip, tmp_path):
     assert err["trajectory_mean"] < 5.0
     for name in ("labels.json", "labels.npz", "overlay.png"):
         assert os.path.exists(tmp_path / "out" / name)
+    # the model inputs written with the labels are the hand-less frame's (the folder's depth0_inpainted.png)
+    lab = np.load(tmp_path / "out" / "labels.npz")
+    hand = small_clip.hand_mask[0]
+    assert (lab["depth0_inpainted"][hand] > lab["depth0"][hand] + 0.01).mean() > 0.8
+    assert lab["object_mask0_inpainted"].shape == hand.shape
     # a clip without depth is skipped with its reason, not an exception
     for p in os.listdir(os.path.join(folder, "depth")):
         np.save(os.path.join(folder, "depth", p.replace(".png", ".npy")), np.full((96, 128), np.nan, np.float32))

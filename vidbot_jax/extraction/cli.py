@@ -66,6 +66,7 @@ def extract_main(clip_dir: str, out_dir: str, sfm_backend: str = "auto", sfm_pat
     path = sfm_path or clip["sfm_path"]
     rgb, depth, hand, obj = clip["rgb"], clip["depth"], clip["hand_mask"], clip["object_mask"]
     rgb0 = clip["rgb0_inpainted"]
+    depth0_inp, mask0_inp = clip["depth0_inpainted"], clip["object_mask0_inpainted"]
     summary: dict[str, Any] = {"clip_dir": os.path.abspath(clip_dir),
                                "instruction": clip["meta"].get("instruction", "")}
     try:
@@ -85,6 +86,8 @@ def extract_main(clip_dir: str, out_dir: str, sfm_backend: str = "auto", sfm_pat
                 hand = np.stack([und.nearest(x) for x in hand])
                 obj = np.stack([und.nearest(x) for x in obj])
                 rgb0 = und.image(rgb0) if rgb0 is not None else None
+                depth0_inp = und.nearest(depth0_inp) if depth0_inp is not None else None
+                mask0_inp = und.nearest(mask0_inp) if mask0_inp is not None else None
         if not res_sfm.registered[0]:
             raise quality.ClipSkipped("first_frame_unregistered", f"{int(res_sfm.registered.sum())} registered")
     except quality.ClipSkipped as e:
@@ -103,6 +106,13 @@ def extract_main(clip_dir: str, out_dir: str, sfm_backend: str = "auto", sfm_pat
         from vidbot_jax.extraction.noise import inpaint_hand
 
         rgb0 = inpaint_hand(rgb[0], hand[0])
+    if depth0_inp is None or mask0_inp is None:
+        from vidbot_jax.extraction.noise import StandinConfig, fill_hand_region
+
+        sc = StandinConfig()
+        filled_d, filled_m = fill_hand_region(depth[0], obj[0], hand[0], sc.inpaint_dilate, sc.inpaint_radius)
+        depth0_inp = filled_d if depth0_inp is None else depth0_inp
+        mask0_inp = filled_m if mask0_inp is None else mask0_inp
     lab = res.labels
     summary.update({
         "skipped": lab is None, "passed": bool(res.quality["passed"]), "sfm_backend": res_sfm.backend,
@@ -117,6 +127,7 @@ def extract_main(clip_dir: str, out_dir: str, sfm_backend: str = "auto", sfm_pat
         tracks["extracted"] = lab.trajectory
         np.savez(os.path.join(out_dir, "labels.npz"), trajectory=lab.trajectory, contact=lab.contact, goal=lab.goal,
                  K=res.K, depth0=(depth[0] / res.ds[0]).astype(np.float32), ds=res.ds,
+                 depth0_inpainted=(depth0_inp / res.ds[0]).astype(np.float32), object_mask0_inpainted=mask0_inp,
                  cam_from_world=res.cam_from_world)
     else:
         summary.update({"reason": "no_labels", "detail": "; ".join(res.info["label_errors"])})

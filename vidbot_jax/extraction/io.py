@@ -27,6 +27,8 @@ Clip folder (what ``envs/demos.py`` writes and ``vidbot extract`` reads)::
     depth/000000.png|.npy  metric depth per frame (stand-in or a user's model)
     hand_mask/000000.png   object_mask/000000.png
     rgb0_inpainted.png     optional hand-less first frame (else cv2.inpaint)
+    depth0_inpainted.png|.npy   optional depth of the hand-less first frame (the model input; else filled)
+    object_mask0_inpainted.png  optional object mask of the hand-less first frame (else closed over the hand)
     sfm/epic_fields.json or sfm/colmap/{cameras,images,points3D}.{bin,txt}   optional SfM (else pycolmap)
     gt/*.npy               scoring only: depth, cam_from_world, K, hand_world, hand_mask, object_mask
 """
@@ -327,7 +329,8 @@ def read_clip_folder(folder: str) -> dict[str, Any]:
     """Reads a clip folder (layout in the module docstring).
 
     Returns a dict with ``frame_names`` (list), ``rgb`` (T, H, W, 3) uint8, ``depth`` (T, H, W) float32 m,
-    ``hand_mask`` / ``object_mask`` (T, H, W) bool, ``rgb0_inpainted`` (H, W, 3) or None, ``meta`` (dict),
+    ``hand_mask`` / ``object_mask`` (T, H, W) bool, ``rgb0_inpainted`` (H, W, 3) or None, ``depth0_inpainted``
+    (H, W) float32 m or None, ``object_mask0_inpainted`` (H, W) bool or None, ``meta`` (dict),
     ``sfm_path`` (an EPIC-Fields JSON or a COLMAP folder, or None), ``gt`` (dict of arrays, may be empty).
     A frame without its depth or mask file raises ``ValueError`` naming the frame.
     """
@@ -351,6 +354,9 @@ def read_clip_folder(folder: str) -> dict[str, Any]:
     hand = np.stack([load_mask(hand_files[s]) for s in stems])
     obj = np.stack([load_mask(obj_files[s]) for s in stems])
     inp = os.path.join(folder, "rgb0_inpainted.png")
+    d0_files = [os.path.join(folder, f"depth0_inpainted{e}") for e in (".npy", ".png")]
+    d0_file = next((f for f in d0_files if os.path.exists(f)), None)
+    m0_file = os.path.join(folder, "object_mask0_inpainted.png")
     sfm_path = None
     for cand in (os.path.join(folder, "sfm", "epic_fields.json"), os.path.join(folder, "sfm", "colmap")):
         if os.path.exists(cand):
@@ -359,9 +365,15 @@ def read_clip_folder(folder: str) -> dict[str, Any]:
     gt = {}
     for p in glob.glob(os.path.join(folder, "gt", "*.npy")):
         gt[os.path.splitext(os.path.basename(p))[0]] = np.load(p)
+    depth0_inp = load_depth(d0_file) if d0_file else None
+    mask0_inp = load_mask(m0_file) if os.path.exists(m0_file) else None
+    for name, arr in (("depth0_inpainted", depth0_inp), ("object_mask0_inpainted", mask0_inp)):
+        if arr is not None and arr.shape != depth.shape[1:]:
+            raise ValueError(f"{folder}/{name}: shape {arr.shape}, expected the frames' {depth.shape[1:]}")
     return {"frame_names": [os.path.basename(rgb_files[s]) for s in stems], "rgb": rgb, "depth": depth,
             "hand_mask": hand, "object_mask": obj, "rgb0_inpainted": load_rgb(inp) if os.path.exists(inp) else None,
-            "meta": meta, "sfm_path": sfm_path, "gt": gt}
+            "depth0_inpainted": depth0_inp, "object_mask0_inpainted": mask0_inp, "meta": meta, "sfm_path": sfm_path,
+            "gt": gt}
 
 
 def write_clip_folder(folder: str, clip, standins, extra_meta: dict | None = None, write_gt: bool = True) -> None:
@@ -377,6 +389,9 @@ def write_clip_folder(folder: str, clip, standins, extra_meta: dict | None = Non
         cv2.imwrite(os.path.join(folder, "hand_mask", name), standins.hand_mask[i].astype(np.uint8) * 255)
         cv2.imwrite(os.path.join(folder, "object_mask", name), standins.object_mask[i].astype(np.uint8) * 255)
     save_rgb(os.path.join(folder, "rgb0_inpainted.png"), standins.rgb0_inpainted)
+    save_depth_png(os.path.join(folder, "depth0_inpainted.png"), standins.depth0_inpainted)
+    cv2.imwrite(os.path.join(folder, "object_mask0_inpainted.png"),
+                standins.object_mask0_inpainted.astype(np.uint8) * 255)
     meta = {"instruction": clip.instruction, "frame_names": names, "clip": clip.meta, "standins": standins.record}
     meta.update(extra_meta or {})
     with open(os.path.join(folder, "meta.json"), "w") as f:

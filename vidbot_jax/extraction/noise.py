@@ -73,7 +73,7 @@ class StandinConfig:
     inpaint_radius: float = 5.0
 
 
-def _fill_hand_region(depth0: np.ndarray, object_mask0: np.ndarray, hand_mask0: np.ndarray, dilate: int,
+def fill_hand_region(depth0: np.ndarray, object_mask0: np.ndarray, hand_mask0: np.ndarray, dilate: int,
                       radius: float) -> tuple[np.ndarray, np.ndarray]:
     """Fallback hand-less depth (H, W) and object mask (H, W) of frame 0 when the clip has no hand-less render:
     depth inpainted (cv2 TELEA, in millimetres) over the dilated hand, the object mask extended over the
@@ -213,7 +213,7 @@ def make_standins(clip, seed: int, cfg: StandinConfig = StandinConfig()) -> Stan
         m0, _ = noisy_masks(np.asarray(mask0_clean, bool)[None], np.random.default_rng([seed, 2]), cfg.mask)
         depth0, mask0, obs_source = d0[0], m0[0], "hand-less render"
     else:
-        depth0, mask0 = _fill_hand_region(depth[0], obj[0], hand[0], cfg.inpaint_dilate, cfg.inpaint_radius)
+        depth0, mask0 = fill_hand_region(depth[0], obj[0], hand[0], cfg.inpaint_dilate, cfg.inpaint_radius)
         obs_source = "hand region filled"
     record = {"seed": int(seed), "inpaint": cfg.inpaint, "depth": drec, "hand_mask": hrec, "object_mask": orec,
               "observation_frame": obs_source}
