@@ -17,10 +17,10 @@ Per-sample arrays (frame 0 = the observation frame, camera frame, OpenCV axes, m
 
 =============  ===============  =========================================================================
 rgb            (H, W, 3) uint8  hand-less (inpainted) frame 0
-depth          (H, W) float16   frame 0's metric depth (stand-in or the user's model), corrected by 1/ds_0
+depth          (H, W) float16   the hand-less frame 0's metric depth (stand-in or the user's model), / ds_0
 K              (3, 3) float32   intrinsics, integer pixel centres
-object_box     (4,) float32     u0, v0, u1, v1 of the object mask in frame 0 (pixel edges, +-0.5)
-object_mask    (H, W) bool      object mask of frame 0
+object_box     (4,) float32     u0, v0, u1, v1 of object_mask (pixel edges, +-0.5)
+object_mask    (H, W) bool      object mask of the hand-less frame 0 (no hole where the hand was)
 trajectory     (80, 3) float32  hand trajectory tau (H waypoints)
 contact        (100, 3) float32 contact points c
 goal           (100, 3) float32 goal points g
@@ -40,7 +40,9 @@ from typing import Any
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+# 2: depth / object_mask are the hand-less frame's (version 1 held frame 0's, with the hand's depth and a
+# hand-shaped hole in the mask: inputs a model can cheat with, see vidbot_jax.extraction.noise).
+SCHEMA_VERSION = 2
 HORIZON, NUM_CONTACT, NUM_GOAL = 80, 100, 100
 
 
