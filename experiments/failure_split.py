@@ -8,7 +8,11 @@ affordances in the same scene (CPU MuJoCo or MJX), swapping the model's parts fo
 - ``gt_contact``: the true contact and approach, the model's trajectory (its displacement from its first
   waypoint; the executor always moves the grasp point by ``tau_h - tau_1``);
 - ``gt_trajectory``: the model's contact and approach, the true path's displacement;
-- ``oracle``: both true.
+- ``oracle``: both true;
+- ``true_depth_contact``: the model's contact slid along its camera ray to the true grasp point's depth (the
+  model's pixel, the true depth), with the model's approach and trajectory: what the contact's depth error
+  alone costs (the coarse read-out lifts the contact pixel with a window median of the observed depth, which
+  on a protruding handle reads the panel behind it; a grasp commanded behind the handle presses on it).
 
 Also reports, per trial, the contact error (cm), the approach error (degrees) and the trajectory's displacement
 error against the true path (waypoint-wise: largest and end-point; geometric: the largest distance from the true
@@ -31,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-VARIANTS = ("model", "gt_contact", "gt_trajectory", "oracle")
+VARIANTS = ("model", "gt_contact", "gt_trajectory", "oracle", "true_depth_contact")
 
 
 def swap(model_aff, gt_aff, variant: str):
@@ -49,6 +53,9 @@ def swap(model_aff, gt_aff, variant: str):
         return Affordance(g_c, g_a, m_t - m_t[:, :1] + g_c[:, None])
     if variant == "gt_trajectory":
         return Affordance(m_c, m_a, g_t - g_t[:, :1] + m_c[:, None])
+    if variant == "true_depth_contact":  # same pixel, the true depth; the model's displacement from there
+        c = m_c * (g_c[:, 2:3] / m_c[:, 2:3])
+        return Affordance(c, m_a, m_t - m_t[:, :1] + c[:, None])
     raise ValueError(f"variant must be one of {VARIANTS}; got {variant!r}")
 
 

@@ -24,6 +24,10 @@ def test_swap_keeps_each_sides_part_and_starts_the_displacement_at_the_contact()
     b = failure_split.swap(m, g, "gt_trajectory")
     np.testing.assert_allclose(b.approach, m.approach, atol=1e-6)
     np.testing.assert_allclose(np.diff(b.trajectory, axis=1), np.diff(g.trajectory, axis=1), atol=1e-5)
+    c = failure_split.swap(m, g, "true_depth_contact")  # the model's pixel at the true depth
+    np.testing.assert_allclose(c.contact[0, 2], g.contact[0, 2], atol=1e-6)
+    np.testing.assert_allclose(np.cross(c.contact[0], m.contact[0]), 0.0, atol=1e-5)  # on the same camera ray
+    np.testing.assert_allclose(np.diff(c.trajectory, axis=1), np.diff(m.trajectory, axis=1), atol=1e-5)
     with pytest.raises(ValueError, match="variant"):
         failure_split.swap(m, g, "both")
 
