@@ -6,6 +6,9 @@ on the paper protocol's observations and compares, in the observation camera fra
 - ``contact_cm``: the best contact (the one that conditions the fine model) to the true grasp point (the
   handle point of ``envs.policies.oracle_world``); ``contact_min_cm``: the closest of all contact samples (how
   good the sample set is, whatever the selection);
+- ``contact_lateral_cm`` / ``contact_depth_cm``: the best contact's error split into its pixel's (the contact
+  slid along its camera ray to the true point's depth, then the distance) and its depth's (signed z error, > 0:
+  lifted behind the true point, e.g. onto the panel behind a protruding handle);
 - ``goal_cm``: the best goal to the true path's end point;
 - ``displacement_cm``: the error of (best goal - best contact) against the true (end - grasp point): what the
   trajectory is asked to do, independent of where it starts.
@@ -35,13 +38,16 @@ def view_errors(pred, contact_true: np.ndarray, goal_true: np.ndarray) -> dict:
     cb = np.asarray(pred.contact.best[0], np.float64)
     cps = np.asarray(pred.contact.points[0], np.float64)
     gb = np.asarray(pred.goal.best[0], np.float64)
+    on_ray = cb * (contact_true[2] / cb[2])
     return {"contact_cm": CM_PER_M * float(np.linalg.norm(cb - contact_true)),
+            "contact_lateral_cm": CM_PER_M * float(np.linalg.norm(on_ray - contact_true)),
+            "contact_depth_cm": CM_PER_M * float(cb[2] - contact_true[2]),
             "contact_min_cm": CM_PER_M * float(np.min(np.linalg.norm(cps - contact_true, axis=1))),
             "goal_cm": CM_PER_M * float(np.linalg.norm(gb - goal_true)),
             "displacement_cm": CM_PER_M * float(np.linalg.norm((gb - cb) - (goal_true - contact_true)))}
 
 
-METRICS = ("contact_cm", "contact_min_cm", "goal_cm", "displacement_cm")
+METRICS = ("contact_cm", "contact_lateral_cm", "contact_depth_cm", "contact_min_cm", "goal_cm", "displacement_cm")
 
 
 def summarise(rows: list[dict]) -> dict:

@@ -25,5 +25,8 @@ def test_view_errors_in_cm_and_the_displacement_is_blind_to_a_shared_offset():
     assert abs(e["contact_cm"] - 10.0) < 1e-9 and abs(e["goal_cm"] - 10.0) < 1e-9
     assert abs(e["contact_min_cm"] - 2.0) < 1e-9
     assert e["displacement_cm"] < 1e-9
+    assert abs(e["contact_lateral_cm"] - 10.0) < 1e-9 and abs(e["contact_depth_cm"]) < 1e-9  # same depth
+    behind = coarse_accuracy.view_errors(_pred(c_true * 1.05, [c_true], g_true), c_true, g_true)  # same pixel
+    assert behind["contact_lateral_cm"] < 1e-9 and abs(behind["contact_depth_cm"] - 5.0) < 1e-9
     s = coarse_accuracy.summarise([e, {**e, "contact_cm": 4.0}])
     assert s["n"] == 2 and s["contact_within_5cm"] == 1 and abs(s["median_contact_cm"] - 7.0) < 1e-9
