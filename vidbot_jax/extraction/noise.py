@@ -11,11 +11,12 @@ into what those models would output:
 - the hand-less first frame's depth and object mask, what the depth and segmentation models give on that
   inpainted frame (the paper's model inputs are the inpainted colour and *its* depth, §3.2). Without them the
   training inputs carry the hand: a hand-shaped hole in the object mask right at the contact, and the hand's
-  own depth. A contact predictor trained so learns to find the hole (measured in the eleventh session: on demo
-  clips it lands on the hand 11 times in 16 with the holed mask and 5 in 16 with the hand-less one), which no
-  test scene has. From the clip's hand-less render where the generator gives one (``Clip.depth0_clean`` /
-  ``object_mask0_clean``), with frame 0's depth scale error; otherwise the dilated hand region is filled
-  (depth by ``cv2.inpaint``, the mask closed over the hand inside the object's box).
+  own depth. A contact predictor trained so learns to find the hole, which no test scene has (measured in the
+  eleventh session with ``experiments/input_shortcut.py``: on 16 demo frames it lands on the hand 9 times with
+  the training inputs, 5 times with test-like ones). From the clip's hand-less render where the generator
+  gives one (``Clip.depth0_clean`` / ``object_mask0_clean``), with frame 0's depth scale error; otherwise the
+  dilated hand region is filled (depth by ``cv2.inpaint``, the mask closed over the hand inside the object's
+  box).
 
 Every setting and every per-frame draw is returned in a JSON-serialisable record for the clip's metadata.
 """
