@@ -47,6 +47,19 @@ def view_errors(pred, contact_true: np.ndarray, goal_true: np.ndarray) -> dict:
             "displacement_cm": CM_PER_M * float(np.linalg.norm((gb - cb) - (goal_true - contact_true)))}
 
 
+def jitted_coarse_stage(checkpoint: str | None):
+    """-> (release config, jitted ``predict(observation, key) -> CoarsePrediction``) of a release folder
+    (None: the shipped one)."""
+    import jax
+
+    from envs import learned
+    from vidbot_jax import coarse
+
+    cfg, params, _ = learned.load_model(checkpoint)
+    return cfg, jax.jit(lambda o, k: coarse.predict_coarse(params.goal, params.contact, o, k, goal_cfg=cfg.goal,
+                                                           contact_cfg=cfg.contact, readout=cfg.readout))
+
+
 METRICS = ("contact_cm", "contact_lateral_cm", "contact_depth_cm", "contact_min_cm", "goal_cm", "displacement_cm")
 
 
@@ -79,11 +92,8 @@ def main(argv=None) -> dict:
     from envs.instance import build_task
     from envs.policies import oracle_affordance
     from envs.tasks import parse_tasks
-    from vidbot_jax import coarse
 
-    cfg, params, _ = learned.load_model(args.checkpoint)
-    predict = jax.jit(lambda o, k: coarse.predict_coarse(params.goal, params.contact, o, k, goal_cfg=cfg.goal,
-                                                         contact_cfg=cfg.contact, readout=cfg.readout))
+    cfg, predict = jitted_coarse_stage(args.checkpoint)
     root = jax.random.PRNGKey(args.seed)
     rows = []
     specs, views = parse_tasks(args.tasks), parse_views(args.views)

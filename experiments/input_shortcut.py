@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 CM_PER_M = 100.0
 VARIANTS = ("train_like", "clean_depth", "clean_mask", "clean_depth_and_mask", "test_like")
@@ -68,15 +69,14 @@ def main(argv=None) -> dict:
 
     import cv2
     import jax
+    from coarse_accuracy import jitted_coarse_stage
     from tqdm.auto import tqdm
 
-    from envs import demos, learned
+    from envs import demos
     from envs.instance import build_task
     from vidbot_jax import coarse
 
-    cfg, params, _ = learned.load_model(args.checkpoint)
-    predict = jax.jit(lambda o, k: coarse.predict_coarse(params.goal, params.contact, o, k, goal_cfg=cfg.goal,
-                                                         contact_cfg=cfg.contact, readout=cfg.readout))
+    cfg, predict = jitted_coarse_stage(args.checkpoint)
     tasks, seeds = args.tasks.split(","), [int(s) for s in args.seeds.split(",")]
     rows = []
     for t in tqdm(tasks, desc="input shortcut", unit="task"):
