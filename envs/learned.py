@@ -128,11 +128,14 @@ def predict_observations(observations, key, *, ablation: str = "full", gripper: 
 
 
 def predict_rows(observations, keys, *, ablation: str = "full", gripper: str = "franka",
-                 checkpoint: str | None = None, base_config=None, goal_points=None, use_goal_points=None):
+                 checkpoint: str | None = None, base_config=None, goal_points=None, use_goal_points=None,
+                 contact_points=None, use_contact_points=None):
     """``predict_observations`` for several observations sharing an instruction in ONE vmapped call, row j
     drawing with its own ``keys[j]`` exactly as ``predict_observations([observations[j]], keys[j], ...)`` does
     (so a row's result depends on its key only, not on the rows beside it). ``keys`` (B,) PRNG keys;
-    ``goal_points`` (B, G, 3) / ``use_goal_points`` (B,) as there. -> Affordance with leading axis B."""
+    ``goal_points`` (B, G, 3) / ``use_goal_points`` (B,) as there; ``contact_points`` (B, 3) /
+    ``use_contact_points`` (B,): ``affordance.predict``'s ``contact_condition`` per row (camera frame, metres).
+    -> Affordance with leading axis B."""
     from vidbot_jax import affordance
 
     instruction = _shared_instruction(observations)
@@ -144,15 +147,25 @@ def predict_rows(observations, keys, *, ablation: str = "full", gripper: str = "
     batch = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *rows)
     hand = hand_points(gripper, cfg.hand_points)
     b = len(observations)
-    if goal_points is None:
-        out = jax.vmap(lambda o, k: affordance.predict(params, o, hand, k, weights, cfg))(batch, keys)
-    else:
-        use = np.ones((b,), bool) if use_goal_points is None else np.asarray(use_goal_points, bool)
-        if not np.all(np.isfinite(np.asarray(goal_points))):  # checked here: predict cannot see inside vmap
-            raise ValueError("goal_points contains NaN or inf values")
-        gp = jnp.asarray(goal_points, jnp.float32)[:, None]
-        out = jax.vmap(lambda o, k, g, u: affordance.predict(params, o, hand, k, weights, cfg, goal_points=g,
-                                                             use_goal_points=u))(batch, keys, gp, use[:, None])
+    extra, names = [], []
+    # (argument here, predict's argument, points, use, expected shape or None: predict checks it)
+    overrides = (("goal_points", "goal_points", goal_points, use_goal_points, None),
+                 ("contact_points", "contact_condition", contact_points, use_contact_points, (b, 3)))
+    for arg, kwarg, points, use, shape in overrides:
+        if points is None:
+            continue
+        if shape is not None and tuple(np.shape(points)) != shape:
+            raise ValueError(f"{arg} must have shape {shape} (camera frame, metres); got {tuple(np.shape(points))}")
+        if not np.all(np.isfinite(np.asarray(points))):  # checked here: predict cannot see inside vmap
+            raise ValueError(f"{arg} contains NaN or inf values")
+        use = np.ones((b,), bool) if use is None else np.asarray(use, bool)
+        extra += [jnp.asarray(points, jnp.float32)[:, None], use[:, None]]
+        names += [kwarg, "use_" + kwarg]
+
+    def one(o, k, *ex):
+        return affordance.predict(params, o, hand, k, weights, cfg, **dict(zip(names, ex, strict=True)))
+
+    out = jax.vmap(one)(batch, keys, *extra)
     return jax.tree.map(lambda a: a[:, 0], out)
 
 

@@ -14,12 +14,20 @@ interactions it judged valid:
   interactions that happen to satisfy the task's success predicate.
 
 Buffer guidance, once an environment holds ``min_buffer`` valid interactions, with probability
-``replace_prob`` per draw:
+``replace_prob`` per draw. ``buffer_guidance="trajectory"`` (the default) guides by one buffer entry, a
+remembered valid interaction, drawn at random:
 
-- ``vidbot``: J_goal's goal candidates are replaced by end points drawn from the buffer (+ ``goal_jitter_m``
-  Gaussian noise): test-time guidance, no retraining (``vidbot_jax.affordance.predict(goal_points=...)``).
-- ``vrb``: the straight line's direction and length are those of a buffer entry, perturbed
-  (``vrb_direction_noise``, ``vrb_length_noise``), from the standardised contact.
+- ``vidbot``: the entry's contact point (+ ``contact_jitter_m`` Gaussian noise) becomes the contact (the start
+  point the sampler inpaints, the grasp normal's site, the fine model's contact condition) and J_goal's goal
+  candidates are its end point (+ ``goal_jitter_m`` noise): test-time guidance, no retraining
+  (``vidbot_jax.affordance.predict(goal_points=..., contact_condition=...)``).
+- ``vrb``: the entry's contact (+ the same noise) and approach, and its line's direction and length, perturbed
+  (``vrb_direction_noise``, ``vrb_length_noise``).
+
+``buffer_guidance="goal"`` guides only where the interaction goes (the earlier behaviour): ``vidbot``'s J_goal
+candidates are end points of random buffer entries, the contact stays the model's; ``vrb``'s line takes a buffer
+entry's direction and length from its own standardised contact. With the grasp deciding most outcomes, only the
+trajectory mode can turn a remembered success into another one.
 
 Recorded per episode and environment: the task success (ground truth, never shown to the agent), the agent's
 validity signal and whether the buffer guided the draw. Environment j of seed s (instance seed s, evaluation
@@ -43,6 +51,7 @@ from envs.protocol import ABLATION_TASKS
 
 MODES = ("goal", "explore")
 LEARNING_POLICIES = ("vidbot", "vrb")
+BUFFER_GUIDANCE = ("trajectory", "goal")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,7 +66,9 @@ class LearningConfig:
     buffer_size: int = 16  # per environment; the oldest entry is overwritten when full
     goal_iou: float = 0.2  # goal reached: final part mask nearer the goal image's than the initial's, IoU >= this
     change_min: float = 0.25  # exploration: 1 - IoU(final, initial part mask) of a valid interaction
+    buffer_guidance: str = "trajectory"  # "trajectory" (contact + end of one entry) | "goal" (end points only)
     goal_jitter_m: float = 0.01  # std of the noise on buffer goal points
+    contact_jitter_m: float = 0.005  # std of the noise on a buffer contact point (trajectory guidance)
     vrb_direction_noise: float = 0.15  # std of the perturbation added to a buffer direction (unit vector)
     vrb_length_noise: float = 0.1  # relative std of the perturbation of a buffer length
     num_samples: int = 8  # vidbot's N (diffusion samples per draw; the top-ranked one is executed)
@@ -74,18 +85,24 @@ class LearningConfig:
             raise ValueError(f"LearningConfig.replace_prob must be in [0, 1]; got {self.replace_prob}")
         if self.buffer_size < 1 or self.min_buffer < 1:
             raise ValueError("LearningConfig.buffer_size and min_buffer must be >= 1")
+        if self.buffer_guidance not in BUFFER_GUIDANCE:
+            raise ValueError(f"LearningConfig.buffer_guidance must be one of {BUFFER_GUIDANCE}; got "
+                             f"{self.buffer_guidance!r}")
 
 
 @struct.dataclass
 class LearnerState:
     """Everything a run needs to continue (host numpy arrays; E environments, C = buffer_size, N episodes).
 
-    ends (E, C, 3), directions (E, C, 3), lengths (E, C): the valid interactions' end points, unit directions
-    and lengths (camera frame, metres); total (E,) valid interactions seen so far (entry ``total % C`` is
+    contacts (E, C, 3), approaches (E, C, 3), ends (E, C, 3), directions (E, C, 3), lengths (E, C): the valid
+    interactions' contact points, unit approach directions, end points, unit directions and lengths (camera
+    frame, metres); total (E,) valid interactions seen so far (entry ``total % C`` is
     written next); success, valid, guided (N, E) int8: 1 / 0, or -1 for episodes not run yet.
     """
 
     episode: int
+    contacts: np.ndarray
+    approaches: np.ndarray
     ends: np.ndarray
     directions: np.ndarray
     lengths: np.ndarray
@@ -98,7 +115,8 @@ class LearnerState:
     def empty(cls, num_envs: int, cfg: LearningConfig) -> LearnerState:
         c = cfg.buffer_size
         blank = -np.ones((cfg.episodes, num_envs), np.int8)
-        return cls(episode=0, ends=np.zeros((num_envs, c, 3), np.float32),
+        return cls(episode=0, contacts=np.zeros((num_envs, c, 3), np.float32),
+                   approaches=np.zeros((num_envs, c, 3), np.float32), ends=np.zeros((num_envs, c, 3), np.float32),
                    directions=np.zeros((num_envs, c, 3), np.float32), lengths=np.zeros((num_envs, c), np.float32),
                    total=np.zeros((num_envs,), np.int64), success=blank, valid=blank.copy(), guided=blank.copy())
 
@@ -168,12 +186,23 @@ def judge(env: Environment, final_qpos: np.ndarray, cfg: LearningConfig) -> bool
 # ------------------------------------------------------------------------------------------------------------
 
 
-def _buffer_goal_points(state: LearnerState, j: int, key, g: int, jitter: float) -> np.ndarray:
+def _buffer_guidance(state: LearnerState, j: int, key, g: int, cfg: LearningConfig) -> tuple[np.ndarray, int]:
+    """-> (G goal points (G, 3), the entry whose contact guides or -1) for a guided draw of environment ``j``
+    (``cfg.buffer_guidance``); camera frame, metres."""
     n = int(state.buffer_count()[j])
     k_idx, k_noise = jax.random.split(key)
-    idx = np.asarray(jax.random.randint(k_idx, (g,), 0, n))
-    noise = np.asarray(jax.random.normal(k_noise, (g, 3))) * jitter
-    return (state.ends[j, idx] + noise).astype(np.float32)
+    noise = np.asarray(jax.random.normal(k_noise, (g, 3))) * cfg.goal_jitter_m
+    if cfg.buffer_guidance == "goal":
+        idx = np.asarray(jax.random.randint(k_idx, (g,), 0, n))
+        return (state.ends[j, idx] + noise).astype(np.float32), -1
+    i = int(jax.random.randint(k_idx, (), 0, n))
+    return (state.ends[j, i] + noise).astype(np.float32), i
+
+
+def _buffer_contact(state: LearnerState, j: int, i: int, key, cfg: LearningConfig) -> np.ndarray:
+    """Entry ``i``'s contact point (3,) + ``contact_jitter_m`` Gaussian noise."""
+    return (state.contacts[j, i] + cfg.contact_jitter_m * np.asarray(jax.random.normal(key, (3,)))).astype(
+        np.float32)
 
 
 def _vidbot_draws(observations: list, js: list[int], state: LearnerState, keys: list, guided: list[bool],
@@ -187,15 +216,26 @@ def _vidbot_draws(observations: list, js: list[int], state: LearnerState, keys: 
 
     base = reduced_config(load_model(None)[0], num_samples=cfg.num_samples, collision=cfg.collision)
     g = affordance.num_goal_candidates(base)
-    k_buffer, k_policy = zip(*[jax.random.split(k) for k in keys], strict=True)
-    # Always pass goal points (zeros when unguided) so that both cases run one compiled program.
-    pts = np.stack([_buffer_goal_points(state, j, kb, g, cfg.goal_jitter_m) if gd else np.zeros((g, 3), np.float32)
-                    for j, kb, gd in zip(js, k_buffer, guided, strict=True)])
-    aff = predict_rows(observations, jax.numpy.stack(k_policy), gripper=cfg.gripper,
-                       base_config=base, goal_points=pts, use_goal_points=np.asarray(guided, bool))
+    n = len(js)
+    # Always pass goal and contact points (zeros where unguided) so that every case runs one compiled program.
+    goals, contacts = np.zeros((n, g, 3), np.float32), np.zeros((n, 3), np.float32)
+    use_contact = np.zeros((n,), bool)
+    k_policy = []
+    for r, (j, k, gd) in enumerate(zip(js, keys, guided, strict=True)):
+        k_buffer, k_p = jax.random.split(k)
+        k_policy.append(k_p)
+        if gd:
+            # The goal mode draws from k_buffer itself, so its runs repeat those made before the trajectory mode.
+            k_goal, k_contact = jax.random.split(k_buffer) if cfg.buffer_guidance == "trajectory" else (k_buffer, None)
+            goals[r], i = _buffer_guidance(state, j, k_goal, g, cfg)
+            if i >= 0:
+                contacts[r], use_contact[r] = _buffer_contact(state, j, i, k_contact, cfg), True
+    aff = predict_rows(observations, jax.numpy.stack(k_policy), gripper=cfg.gripper, base_config=base,
+                       goal_points=goals, use_goal_points=np.asarray(guided, bool), contact_points=contacts,
+                       use_contact_points=use_contact)
     out = to_env_affordance(aff, 1)
     return [Affordance(contact=out.contact[i:i + 1], approach=out.approach[i:i + 1],
-                       trajectory=out.trajectory[i:i + 1]) for i in range(len(js))]
+                       trajectory=out.trajectory[i:i + 1]) for i in range(n)]
 
 
 def propose(policy: str, env: Environment, j: int, state: LearnerState, key, guided: bool,
@@ -211,15 +251,20 @@ def propose(policy: str, env: Environment, j: int, state: LearnerState, key, gui
 
         if not guided:
             return vrb_affordances([obs], k_policy, 1)
-        _, contact, normal = standard_contacts([obs], jax.random.split(k_policy)[0], 1)  # as vrb_affordances
         k_idx, k_dir, k_len = jax.random.split(k_buffer, 3)
         i = int(jax.random.randint(k_idx, (), 0, int(state.buffer_count()[j])))
+        if cfg.buffer_guidance == "trajectory":
+            contact = _buffer_contact(state, j, i, jax.random.fold_in(k_buffer, 1), cfg)[None]
+            approach = state.approaches[j, i][None].astype(np.float32)
+        else:
+            _, contact, normal = standard_contacts([obs], jax.random.split(k_policy)[0], 1)  # as vrb_affordances
+            approach = -normal
         d = state.directions[j, i] + cfg.vrb_direction_noise * np.asarray(jax.random.normal(k_dir, (3,)))
         d = d / max(float(np.linalg.norm(d)), 1e-9)
         length = state.lengths[j, i] * (1.0 + cfg.vrb_length_noise * float(jax.random.normal(k_len, ())))
         traj = vrb.straight_line(jax.numpy.asarray(contact[0]), jax.numpy.asarray(d, np.float32),
                                  np.float32(max(length, 0.0)), vrb.VrbConfig().horizon)
-        return Affordance(contact=contact, approach=-normal, trajectory=np.asarray(traj, np.float32)[None])
+        return Affordance(contact=contact, approach=approach, trajectory=np.asarray(traj, np.float32)[None])
     raise ValueError(f"unknown learning policy {policy!r}; valid: {', '.join(LEARNING_POLICIES)}")
 
 
@@ -277,6 +322,8 @@ def _record(state: LearnerState, j: int, aff: Affordance) -> LearnerState:
     end = c + tau[-1] - tau[0]
     length = float(np.linalg.norm(end - c))
     slot = int(state.total[j] % state.ends.shape[1])
+    state.contacts[j, slot] = c
+    state.approaches[j, slot] = np.asarray(aff.approach[0], np.float32)
     state.ends[j, slot] = end
     state.directions[j, slot] = (end - c) / max(length, 1e-9)
     state.lengths[j, slot] = length

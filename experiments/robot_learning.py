@@ -86,7 +86,7 @@ def plot(results: dict, path: Path) -> None:
 
 def main(argv=None) -> dict:
     from envs.protocol import ABLATION_TASKS
-    from envs.robot_learning import LEARNING_POLICIES, MODES, LearningConfig, curves, run_learning
+    from envs.robot_learning import BUFFER_GUIDANCE, LEARNING_POLICIES, MODES, LearningConfig, curves, run_learning
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policies", default=",".join(LEARNING_POLICIES))
@@ -96,6 +96,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--episodes", type=int, default=LearningConfig.episodes)
     ap.add_argument("--replace-prob", type=float, default=LearningConfig.replace_prob)
     ap.add_argument("--num-samples", type=int, default=LearningConfig.num_samples)
+    ap.add_argument("--buffer-guidance", default=LearningConfig.buffer_guidance, choices=BUFFER_GUIDANCE,
+                    help="trajectory: a buffer entry's contact and end guide a draw; goal: end points only")
     ap.add_argument("--backend", default=LearningConfig.backend, choices=("mjx", "cpu"))
     ap.add_argument("--max-episodes", type=int, default=None, help="stop after this many episodes per run "
                                                                    "(re-run to resume)")
@@ -110,7 +112,7 @@ def main(argv=None) -> dict:
 
     def run(policy: str, mode: str, replace_prob: float, name: str):
         cfg = LearningConfig(mode=mode, episodes=args.episodes, replace_prob=replace_prob,
-                             num_samples=args.num_samples, backend=args.backend)
+                             num_samples=args.num_samples, backend=args.backend, buffer_guidance=args.buffer_guidance)
         t0 = time.time()
         state, _ = run_learning(policy, tasks=args.tasks, seeds=seeds, cfg=cfg, out_dir=out / name,
                                 max_episodes=args.max_episodes)

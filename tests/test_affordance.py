@@ -105,3 +105,25 @@ def test_buffer_goal_points_replace_the_goal_candidates_of_j_goal(setup):
     np.testing.assert_allclose(np.asarray(off.trajectories), np.asarray(plain.trajectories), atol=1e-6)
     with pytest.raises(ValueError, match="goal_points must have shape"):
         affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, goal_points=pts[:, :3])
+
+
+def test_contact_condition_replaces_the_contact_only_where_it_is_used(setup):
+    """A buffer contact (§4.5) becomes the start point of every sample in its row; a row that does not use it
+    keeps the model's contact and trajectories; a use mask without points, or of the wrong shape, is refused."""
+    obs, params, hand = setup
+    w = guidance.ARTICULATE.weights
+    point = np.asarray([[0.02, 0.06, 0.93]], np.float32)
+    on = affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, contact_condition=point,
+                            use_contact_condition=np.asarray([True]))
+    np.testing.assert_allclose(np.asarray(on.contact), point, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(on.trajectories[0, :, 0]), np.broadcast_to(point, (5, 3)), atol=1e-5)
+    off = affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, contact_condition=point,
+                             use_contact_condition=np.asarray([False]))
+    plain = affordance.predict(params, obs, hand, jax.random.key(4), w, CFG)
+    np.testing.assert_allclose(np.asarray(off.contact), np.asarray(plain.contact), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(off.trajectories), np.asarray(plain.trajectories), atol=1e-6)
+    with pytest.raises(ValueError, match="needs contact_condition"):
+        affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, use_contact_condition=np.asarray([True]))
+    with pytest.raises(ValueError, match="use_contact_condition must have shape"):
+        affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, contact_condition=point,
+                           use_contact_condition=np.asarray([True, False]))

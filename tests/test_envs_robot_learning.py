@@ -56,10 +56,42 @@ def test_the_buffer_guides_later_episodes_and_a_run_resumes_exactly(tmp_path):
                               progress=False)
     assert half.episode == 2 and np.all(half.success[2:] == -1)
     full, _ = rl.run_learning(_coin_policy, tasks="T06", seeds=(3,), cfg=CFG, out_dir=tmp_path, progress=False)
-    for f in ("success", "valid", "guided", "total", "ends"):
+    for f in ("success", "valid", "guided", "total", "ends", "contacts", "approaches"):
         np.testing.assert_array_equal(getattr(full, f), getattr(state, f))
     with pytest.raises(ValueError, match="different run"):
         rl.run_learning(_coin_policy, tasks="T06", seeds=(4,), cfg=CFG, out_dir=tmp_path, progress=False)
+
+
+def test_buffer_remembers_the_contact_and_trajectory_guidance_replays_one_entry(drawer):
+    """A valid interaction's contact, approach and end are remembered; a trajectory-guided VRB draw starts at that
+    contact (within its jitter) with that approach and heads along that line; goal mode keeps VRB's own contact
+    and mixes end points of several entries; an unknown guidance mode is refused."""
+    gt = oracle_affordance(drawer.instance, drawer.cam_from_world, kind="line")
+    state = rl.LearnerState.empty(1, CFG)
+    state = rl._record(state, 0, gt)
+    np.testing.assert_allclose(state.contacts[0, 0], gt.contact[0], atol=1e-6)
+    np.testing.assert_allclose(state.approaches[0, 0], gt.approach[0], atol=1e-6)
+    end = gt.contact[0] + gt.trajectory[0, -1] - gt.trajectory[0, 0]
+    aff = rl.propose("vrb", drawer, 0, state, jax.random.PRNGKey(5), True, CFG)
+    assert np.linalg.norm(aff.contact[0] - gt.contact[0]) < 5 * CFG.contact_jitter_m
+    np.testing.assert_allclose(aff.approach[0], gt.approach[0], atol=1e-6)
+    np.testing.assert_allclose(aff.trajectory[0, 0], aff.contact[0], atol=1e-5)
+    step = aff.trajectory[0, -1] - aff.trajectory[0, 0]
+    assert float(np.dot(step, end - gt.contact[0])) / float(np.linalg.norm(end - gt.contact[0])) ** 2 > 0.6
+    # two entries: trajectory mode takes one entry's end for every candidate, goal mode mixes them
+    other = Affordance(gt.contact, gt.approach, 2.0 * gt.trajectory - gt.trajectory[:, :1])  # twice as far
+    state = rl._record(state, 0, other)
+    far = (other.trajectory[0, -1] - other.trajectory[0, 0]) + other.contact[0]
+    assert np.linalg.norm(far - end) > 0.1
+    one, i = rl._buffer_guidance(state, 0, jax.random.PRNGKey(1), 32, CFG)
+    assert i in (0, 1)
+    np.testing.assert_allclose(one, np.broadcast_to([end, far][i], one.shape), atol=5 * CFG.goal_jitter_m)
+    goal_cfg = rl.LearningConfig(backend="cpu", buffer_guidance="goal")
+    mixed, i = rl._buffer_guidance(state, 0, jax.random.PRNGKey(1), 32, goal_cfg)
+    near_far = np.linalg.norm(mixed - far, axis=-1) < np.linalg.norm(mixed - end, axis=-1)
+    assert i == -1 and 0 < near_far.sum() < 32
+    with pytest.raises(ValueError, match="buffer_guidance"):
+        rl.LearningConfig(buffer_guidance="contact")
 
 
 def test_curves_average_over_tasks_per_seed():

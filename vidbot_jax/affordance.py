@@ -165,6 +165,7 @@ def predict(
     use_goal_points: Array | None = None,
     goal_condition: Array | None = None,
     contact_condition: Array | None = None,
+    use_contact_condition: Array | None = None,
 ) -> Affordance:
     """Batched inference: ``obs`` with leading axis B -> :class:`Affordance` with leading axis B.
 
@@ -182,7 +183,9 @@ def predict(
         model's goal condition (and the trajectory cube's goal; not J_goal's candidates): a diagnostic that
         isolates the fine stage from the goal predictor. Ignored by V1 (no goal conditioning).
       contact_condition: optional (B, 3) camera-frame point that replaces every contact sample and the best
-        contact (the start point, the grasp normal's site, the fine model's contact condition): a diagnostic.
+        contact (the start point, the grasp normal's site, the fine model's contact condition) where
+        ``use_contact_condition`` (B,) bool is set (default: every row): a diagnostic, and the contact of a
+        buffer trajectory in test-time guidance (§4.5).
 
     The ablations V2-V4 only zero a guidance weight, so they run the full model's compiled program.
     """
@@ -205,7 +208,13 @@ def predict(
     if goal_condition is not None:
         goal_condition = _checked_point(goal_condition, obs.rgb.shape[0], "goal_condition")
     if contact_condition is not None:
-        contact_condition = _checked_point(contact_condition, obs.rgb.shape[0], "contact_condition")
+        b = obs.rgb.shape[0]
+        use = np.ones((b,), bool) if use_contact_condition is None else use_contact_condition
+        if tuple(np.shape(use)) != (b,):
+            raise ValueError(f"use_contact_condition must have shape ({b},); got {tuple(np.shape(use))}")
+        contact_condition = (_checked_point(contact_condition, b, "contact_condition"), jnp.asarray(use, bool))
+    elif use_contact_condition is not None:
+        raise ValueError("use_contact_condition needs contact_condition")
     return _predict(params, obs, hand_points, key, weights, config, override, goal_condition, contact_condition)
 
 
@@ -237,10 +246,12 @@ def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, g
     pred = coarse.predict_coarse(params.goal, params.contact, obs, key_coarse, goal_cfg=config.goal,
                                  contact_cfg=config.contact, readout=config.readout)
     if contact_condition is not None:
+        point, use = contact_condition
         pc = pred.contact
         pred = pred.replace(contact=pc.replace(
-            best=contact_condition, points=jnp.broadcast_to(contact_condition[:, None], pc.points.shape),
-            depth_found=jnp.ones_like(pc.depth_found)))
+            best=jnp.where(use[:, None], point, pc.best),
+            points=jnp.where(use[:, None, None], point[:, None], pc.points),
+            depth_found=pc.depth_found | use[:, None]))
     scene, normal, net_vol = jax.vmap(
         lambda o, c, g, k: _observation_scene(o, c, g, hand_points, k, config))(obs, pred.contact, pred.goal,
                                                                                 keys[:, 0])
