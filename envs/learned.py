@@ -129,13 +129,14 @@ def predict_observations(observations, key, *, ablation: str = "full", gripper: 
 
 def predict_rows(observations, keys, *, ablation: str = "full", gripper: str = "franka",
                  checkpoint: str | None = None, base_config=None, goal_points=None, use_goal_points=None,
-                 contact_points=None, use_contact_points=None):
+                 contact_points=None, use_contact_points=None, contact_normals=None):
     """``predict_observations`` for several observations sharing an instruction in ONE vmapped call, row j
     drawing with its own ``keys[j]`` exactly as ``predict_observations([observations[j]], keys[j], ...)`` does
     (so a row's result depends on its key only, not on the rows beside it). ``keys`` (B,) PRNG keys;
     ``goal_points`` (B, G, 3) / ``use_goal_points`` (B,) as there; ``contact_points`` (B, 3) /
-    ``use_contact_points`` (B,): ``affordance.predict``'s ``contact_condition`` per row (camera frame, metres).
-    -> Affordance with leading axis B."""
+    ``use_contact_points`` (B,) / ``contact_normals`` (B, 3): ``affordance.predict``'s ``contact_condition`` /
+    ``use_contact_condition`` / ``normal_condition`` per row (camera frame, metres). -> Affordance with leading
+    axis B."""
     from vidbot_jax import affordance
 
     instruction = _shared_instruction(observations)
@@ -147,20 +148,26 @@ def predict_rows(observations, keys, *, ablation: str = "full", gripper: str = "
     batch = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *rows)
     hand = hand_points(gripper, cfg.hand_points)
     b = len(observations)
+    if contact_normals is not None and contact_points is None:
+        raise ValueError("contact_normals needs contact_points")
     extra, names = [], []
-    # (argument here, predict's argument, points, use, expected shape or None: predict checks it)
-    overrides = (("goal_points", "goal_points", goal_points, use_goal_points, None),
-                 ("contact_points", "contact_condition", contact_points, use_contact_points, (b, 3)))
-    for arg, kwarg, points, use, shape in overrides:
-        if points is None:
+    # (argument here, predict's argument, values, expected shape or None where predict checks it, its use mask
+    # argument or None)
+    overrides = (("goal_points", "goal_points", goal_points, None, use_goal_points),
+                 ("contact_points", "contact_condition", contact_points, (b, 3), use_contact_points),
+                 ("contact_normals", "normal_condition", contact_normals, (b, 3), None))
+    for arg, kwarg, values, shape, use in overrides:
+        if values is None:
             continue
-        if shape is not None and tuple(np.shape(points)) != shape:
-            raise ValueError(f"{arg} must have shape {shape} (camera frame, metres); got {tuple(np.shape(points))}")
-        if not np.all(np.isfinite(np.asarray(points))):  # checked here: predict cannot see inside vmap
+        if shape is not None and tuple(np.shape(values)) != shape:
+            raise ValueError(f"{arg} must have shape {shape} (camera frame); got {tuple(np.shape(values))}")
+        if not np.all(np.isfinite(np.asarray(values))):  # checked here: predict cannot see inside vmap
             raise ValueError(f"{arg} contains NaN or inf values")
-        use = np.ones((b,), bool) if use is None else np.asarray(use, bool)
-        extra += [jnp.asarray(points, jnp.float32)[:, None], use[:, None]]
-        names += [kwarg, "use_" + kwarg]
+        extra.append(jnp.asarray(values, jnp.float32)[:, None])
+        names.append(kwarg)
+        if kwarg != "normal_condition":
+            extra.append((np.ones((b,), bool) if use is None else np.asarray(use, bool))[:, None])
+            names.append("use_" + kwarg)
 
     def one(o, k, *ex):
         return affordance.predict(params, o, hand, k, weights, cfg, **dict(zip(names, ex, strict=True)))

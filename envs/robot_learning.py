@@ -17,10 +17,10 @@ Buffer guidance, once an environment holds ``min_buffer`` valid interactions, wi
 ``replace_prob`` per draw. ``buffer_guidance="trajectory"`` (the default) guides by one buffer entry, a
 remembered valid interaction, drawn at random:
 
-- ``vidbot``: the entry's contact point (+ ``contact_jitter_m`` Gaussian noise) becomes the contact (the start
-  point the sampler inpaints, the grasp normal's site, the fine model's contact condition) and J_goal's goal
-  candidates are its end point (+ ``goal_jitter_m`` noise): test-time guidance, no retraining
-  (``vidbot_jax.affordance.predict(goal_points=..., contact_condition=...)``).
+- ``vidbot``: the entry's contact point (+ ``contact_jitter_m`` Gaussian noise) and approach become the contact
+  (the start point the sampler inpaints, the fine model's contact condition) and the grasp normal, and J_goal's
+  goal candidates are its end point (+ ``goal_jitter_m`` noise): test-time guidance, no retraining
+  (``vidbot_jax.affordance.predict(goal_points=, contact_condition=, normal_condition=)``).
 - ``vrb``: the entry's contact (+ the same noise) and approach, and its line's direction and length, perturbed
   (``vrb_direction_noise``, ``vrb_length_noise``).
 
@@ -219,6 +219,7 @@ def _vidbot_draws(observations: list, js: list[int], state: LearnerState, keys: 
     n = len(js)
     # Always pass goal and contact points (zeros where unguided) so that every case runs one compiled program.
     goals, contacts = np.zeros((n, g, 3), np.float32), np.zeros((n, 3), np.float32)
+    normals = np.tile(np.asarray([0.0, 0.0, -1.0], np.float32), (n, 1))
     use_contact = np.zeros((n,), bool)
     k_policy = []
     for r, (j, k, gd) in enumerate(zip(js, keys, guided, strict=True)):
@@ -230,9 +231,10 @@ def _vidbot_draws(observations: list, js: list[int], state: LearnerState, keys: 
             goals[r], i = _buffer_guidance(state, j, k_goal, g, cfg)
             if i >= 0:
                 contacts[r], use_contact[r] = _buffer_contact(state, j, i, k_contact, cfg), True
+                normals[r] = -state.approaches[j, i]
     aff = predict_rows(observations, jax.numpy.stack(k_policy), gripper=cfg.gripper, base_config=base,
                        goal_points=goals, use_goal_points=np.asarray(guided, bool), contact_points=contacts,
-                       use_contact_points=use_contact)
+                       use_contact_points=use_contact, contact_normals=normals)
     out = to_env_affordance(aff, 1)
     return [Affordance(contact=out.contact[i:i + 1], approach=out.approach[i:i + 1],
                        trajectory=out.trajectory[i:i + 1]) for i in range(n)]

@@ -108,21 +108,27 @@ def test_buffer_goal_points_replace_the_goal_candidates_of_j_goal(setup):
 
 
 def test_contact_condition_replaces_the_contact_only_where_it_is_used(setup):
-    """A buffer contact (§4.5) becomes the start point of every sample in its row; a row that does not use it
-    keeps the model's contact and trajectories; a use mask without points, or of the wrong shape, is refused."""
+    """A buffer contact and approach (§4.5) become the start point of every sample in their row and its grasp
+    normal; a row that does not use them keeps the model's contact, normal and trajectories; a use mask or normal
+    without a point, or a mask of the wrong shape, is refused."""
     obs, params, hand = setup
     w = guidance.ARTICULATE.weights
     point = np.asarray([[0.02, 0.06, 0.93]], np.float32)
+    normal = np.asarray([[0.6, 0.0, -0.8]], np.float32)
     on = affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, contact_condition=point,
-                            use_contact_condition=np.asarray([True]))
+                            use_contact_condition=np.asarray([True]), normal_condition=normal)
     np.testing.assert_allclose(np.asarray(on.contact), point, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(on.normal), normal, atol=1e-6)
     np.testing.assert_allclose(np.asarray(on.trajectories[0, :, 0]), np.broadcast_to(point, (5, 3)), atol=1e-5)
     off = affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, contact_condition=point,
-                             use_contact_condition=np.asarray([False]))
+                             use_contact_condition=np.asarray([False]), normal_condition=normal)
     plain = affordance.predict(params, obs, hand, jax.random.key(4), w, CFG)
     np.testing.assert_allclose(np.asarray(off.contact), np.asarray(plain.contact), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(off.normal), np.asarray(plain.normal), atol=1e-6)
     np.testing.assert_allclose(np.asarray(off.trajectories), np.asarray(plain.trajectories), atol=1e-6)
-    with pytest.raises(ValueError, match="needs contact_condition"):
+    with pytest.raises(ValueError, match="need contact_condition"):
+        affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, normal_condition=normal)
+    with pytest.raises(ValueError, match="need contact_condition"):
         affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, use_contact_condition=np.asarray([True]))
     with pytest.raises(ValueError, match="use_contact_condition must have shape"):
         affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, contact_condition=point,

@@ -37,14 +37,18 @@ def test_predict_rows_draws_each_row_as_it_would_alone(tmp_path):
                                              goal_points=pts[j:j + 1], use_goal_points=use[j:j + 1])
         np.testing.assert_allclose(np.asarray(rows.trajectories[j]), np.asarray(alone.trajectories[0]), atol=2e-4)
         np.testing.assert_allclose(np.asarray(rows.contact[j]), np.asarray(alone.contact[0]), atol=2e-4)
-    # a buffer contact in row 0 only: row 0 starts there, row 1 is as before
+    # a buffer contact and normal in row 0 only: row 0 starts there, row 1 is as before
     c = np.asarray([[0.01, 0.02, 0.9], [0.0, 0.0, 0.0]], np.float32)
+    n = np.asarray([[0.0, 0.6, -0.8], [0.0, 0.0, -1.0]], np.float32)
     guided = learned.predict_rows(obs, keys, checkpoint=rel, base_config=base, goal_points=pts, use_goal_points=use,
-                                  contact_points=c, use_contact_points=np.array([True, False]))
+                                  contact_points=c, use_contact_points=np.array([True, False]), contact_normals=n)
     np.testing.assert_allclose(np.asarray(guided.trajectories[0, :, 0]), np.broadcast_to(c[0], (2, 3)), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(guided.normal[0]), n[0], atol=1e-5)
     np.testing.assert_allclose(np.asarray(guided.trajectories[1]), np.asarray(rows.trajectories[1]), atol=2e-4)
     with pytest.raises(ValueError, match="contact_points must have shape"):
         learned.predict_rows(obs, keys, checkpoint=rel, base_config=base, contact_points=c[:1])
+    with pytest.raises(ValueError, match="contact_normals needs contact_points"):
+        learned.predict_rows(obs, keys, checkpoint=rel, base_config=base, contact_normals=n)
     with pytest.raises(ValueError, match="contact_points contains NaN"):
         learned.predict_rows(obs, keys, checkpoint=rel, base_config=base, contact_points=c * np.nan)
     with pytest.raises(ValueError, match="one key per observation"):

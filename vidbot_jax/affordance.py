@@ -120,9 +120,12 @@ def _goal_candidates(goal: coarse.PointSet, scales: tuple[float, ...]) -> Array:
     return jnp.concatenate([goal.points, ray], axis=0)
 
 
-def _observation_scene(obs, pred_c, pred_g, hand_grasp, key, cfg: AffordanceConfig):
-    """-> (guidance scene, normal, best goal, network TSDF) for one observation."""
+def _observation_scene(obs, pred_c, pred_g, hand_grasp, key, cfg: AffordanceConfig, normal_override=None):
+    """-> (guidance scene, normal, network TSDF) for one observation; ``normal_override``: optional
+    ((3,) normal, () bool use) replacing the estimated one."""
     normal, _ = _estimate_contact_normal(obs.depth, obs.K, pred_c.points, pred_c.depth_found, cfg.normal_window)
+    if normal_override is not None:
+        normal = jnp.where(normal_override[1], guidance.safe_unit(normal_override[0]), normal)
     cam_from_grasp = guidance.grasp_frame(pred_c.best, -normal)
     hand = guidance.place_points(hand_grasp, cam_from_grasp)
     depth_guide = obs.depth
@@ -166,6 +169,7 @@ def predict(
     goal_condition: Array | None = None,
     contact_condition: Array | None = None,
     use_contact_condition: Array | None = None,
+    normal_condition: Array | None = None,
 ) -> Affordance:
     """Batched inference: ``obs`` with leading axis B -> :class:`Affordance` with leading axis B.
 
@@ -186,6 +190,9 @@ def predict(
         contact (the start point, the grasp normal's site, the fine model's contact condition) where
         ``use_contact_condition`` (B,) bool is set (default: every row): a diagnostic, and the contact of a
         buffer trajectory in test-time guidance (§4.5).
+      normal_condition: optional (B, 3) unit surface normal at ``contact_condition`` (camera frame, facing the
+        camera; the approach is its opposite) that replaces the estimated grasp normal where
+        ``use_contact_condition`` is set: a remembered interaction's approach. Needs ``contact_condition``.
 
     The ablations V2-V4 only zero a guidance weight, so they run the full model's compiled program.
     """
@@ -212,9 +219,11 @@ def predict(
         use = np.ones((b,), bool) if use_contact_condition is None else use_contact_condition
         if tuple(np.shape(use)) != (b,):
             raise ValueError(f"use_contact_condition must have shape ({b},); got {tuple(np.shape(use))}")
-        contact_condition = (_checked_point(contact_condition, b, "contact_condition"), jnp.asarray(use, bool))
-    elif use_contact_condition is not None:
-        raise ValueError("use_contact_condition needs contact_condition")
+        use = jnp.asarray(use, bool)
+        normal = None if normal_condition is None else _checked_point(normal_condition, b, "normal_condition")
+        contact_condition = (_checked_point(contact_condition, b, "contact_condition"), use, normal)
+    elif use_contact_condition is not None or normal_condition is not None:
+        raise ValueError("use_contact_condition and normal_condition need contact_condition")
     return _predict(params, obs, hand_points, key, weights, config, override, goal_condition, contact_condition)
 
 
@@ -245,16 +254,19 @@ def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, g
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key_obs, i), 3))(jnp.arange(b))
     pred = coarse.predict_coarse(params.goal, params.contact, obs, key_coarse, goal_cfg=config.goal,
                                  contact_cfg=config.contact, readout=config.readout)
+    normal_override = None
     if contact_condition is not None:
-        point, use = contact_condition
+        point, use, normal_cond = contact_condition
+        if normal_cond is not None:
+            normal_override = (normal_cond, use)
         pc = pred.contact
         pred = pred.replace(contact=pc.replace(
             best=jnp.where(use[:, None], point, pc.best),
             points=jnp.where(use[:, None, None], point[:, None], pc.points),
             depth_found=pc.depth_found | use[:, None]))
     scene, normal, net_vol = jax.vmap(
-        lambda o, c, g, k: _observation_scene(o, c, g, hand_points, k, config))(obs, pred.contact, pred.goal,
-                                                                                keys[:, 0])
+        lambda o, c, g, k, n: _observation_scene(o, c, g, hand_points, k, config, n))(
+        obs, pred.contact, pred.goal, keys[:, 0], normal_override)
     if goal_override is not None:
         points, use = goal_override
         scene = scene.replace(goals=jnp.where(use[:, None, None], points, scene.goals))
