@@ -14,20 +14,24 @@ interactions it judged valid:
   interactions that happen to satisfy the task's success predicate.
 
 Buffer guidance, once an environment holds ``min_buffer`` valid interactions, with probability
-``replace_prob`` per draw. ``buffer_guidance="trajectory"`` (the default) guides by one buffer entry, a
-remembered valid interaction, drawn at random:
+``replace_prob`` per draw. ``buffer_guidance="goal"`` (the default; the paper's rule) guides where the
+interaction goes:
+
+- ``vidbot``: J_goal's goal candidates are replaced by end points drawn from the buffer (+ ``goal_jitter_m``
+  Gaussian noise): test-time guidance, no retraining (``vidbot_jax.affordance.predict(goal_points=...)``).
+- ``vrb``: the straight line's direction and length are those of a buffer entry, perturbed
+  (``vrb_direction_noise``, ``vrb_length_noise``), from the standardised contact.
+
+``buffer_guidance="trajectory"`` replays one buffer entry, a remembered valid interaction, drawn at random:
 
 - ``vidbot``: the entry's contact point (+ ``contact_jitter_m`` Gaussian noise) and approach become the contact
   (the start point the sampler inpaints, the fine model's contact condition) and the grasp normal, and J_goal's
-  goal candidates are its end point (+ ``goal_jitter_m`` noise): test-time guidance, no retraining
+  goal candidates are its end point (+ ``goal_jitter_m`` noise)
   (``vidbot_jax.affordance.predict(goal_points=, contact_condition=, normal_condition=)``).
-- ``vrb``: the entry's contact (+ the same noise) and approach, and its line's direction and length, perturbed
-  (``vrb_direction_noise``, ``vrb_length_noise``).
+- ``vrb``: the entry's contact (+ the same noise) and approach, and its line's direction and length, perturbed.
 
-``buffer_guidance="goal"`` guides only where the interaction goes (the earlier behaviour): ``vidbot``'s J_goal
-candidates are end points of random buffer entries, the contact stays the model's; ``vrb``'s line takes a buffer
-entry's direction and length from its own standardised contact. With the grasp deciding most outcomes, only the
-trajectory mode can turn a remembered success into another one.
+(The trajectory mode was meant to let a remembered grasp be reused, since the grasp decides most outcomes; on
+the 2-core CPU, 2 seeds x 6 episodes, it gained nothing over the paired control: see experiments/README.md.)
 
 Recorded per episode and environment: the task success (ground truth, never shown to the agent), the agent's
 validity signal and whether the buffer guided the draw. Environment j of seed s (instance seed s, evaluation
@@ -66,7 +70,7 @@ class LearningConfig:
     buffer_size: int = 16  # per environment; the oldest entry is overwritten when full
     goal_iou: float = 0.2  # goal reached: final part mask nearer the goal image's than the initial's, IoU >= this
     change_min: float = 0.25  # exploration: 1 - IoU(final, initial part mask) of a valid interaction
-    buffer_guidance: str = "trajectory"  # "trajectory" (contact + end of one entry) | "goal" (end points only)
+    buffer_guidance: str = "goal"  # "goal" (end points only) | "trajectory" (contact, approach, end of one entry)
     goal_jitter_m: float = 0.01  # std of the noise on buffer goal points
     contact_jitter_m: float = 0.005  # std of the noise on a buffer contact point (trajectory guidance)
     vrb_direction_noise: float = 0.15  # std of the perturbation added to a buffer direction (unit vector)

@@ -64,16 +64,17 @@ def test_the_buffer_guides_later_episodes_and_a_run_resumes_exactly(tmp_path):
 
 def test_buffer_remembers_the_contact_and_trajectory_guidance_replays_one_entry(drawer):
     """A valid interaction's contact, approach and end are remembered; a trajectory-guided VRB draw starts at that
-    contact (within its jitter) with that approach and heads along that line; goal mode keeps VRB's own contact
-    and mixes end points of several entries; an unknown guidance mode is refused."""
+    contact (within its jitter) with that approach and heads along that line, and takes one entry's end for every
+    J_goal candidate; the default goal mode mixes end points of several entries; an unknown mode is refused."""
     gt = oracle_affordance(drawer.instance, drawer.cam_from_world, kind="line")
-    state = rl.LearnerState.empty(1, CFG)
+    traj_cfg = rl.LearningConfig(backend="cpu", buffer_guidance="trajectory")
+    state = rl.LearnerState.empty(1, traj_cfg)
     state = rl._record(state, 0, gt)
     np.testing.assert_allclose(state.contacts[0, 0], gt.contact[0], atol=1e-6)
     np.testing.assert_allclose(state.approaches[0, 0], gt.approach[0], atol=1e-6)
     end = gt.contact[0] + gt.trajectory[0, -1] - gt.trajectory[0, 0]
-    aff = rl.propose("vrb", drawer, 0, state, jax.random.PRNGKey(5), True, CFG)
-    assert np.linalg.norm(aff.contact[0] - gt.contact[0]) < 5 * CFG.contact_jitter_m
+    aff = rl.propose("vrb", drawer, 0, state, jax.random.PRNGKey(5), True, traj_cfg)
+    assert np.linalg.norm(aff.contact[0] - gt.contact[0]) < 5 * traj_cfg.contact_jitter_m
     np.testing.assert_allclose(aff.approach[0], gt.approach[0], atol=1e-6)
     np.testing.assert_allclose(aff.trajectory[0, 0], aff.contact[0], atol=1e-5)
     step = aff.trajectory[0, -1] - aff.trajectory[0, 0]
@@ -83,11 +84,10 @@ def test_buffer_remembers_the_contact_and_trajectory_guidance_replays_one_entry(
     state = rl._record(state, 0, other)
     far = (other.trajectory[0, -1] - other.trajectory[0, 0]) + other.contact[0]
     assert np.linalg.norm(far - end) > 0.1
-    one, i = rl._buffer_guidance(state, 0, jax.random.PRNGKey(1), 32, CFG)
+    one, i = rl._buffer_guidance(state, 0, jax.random.PRNGKey(1), 32, traj_cfg)
     assert i in (0, 1)
-    np.testing.assert_allclose(one, np.broadcast_to([end, far][i], one.shape), atol=5 * CFG.goal_jitter_m)
-    goal_cfg = rl.LearningConfig(backend="cpu", buffer_guidance="goal")
-    mixed, i = rl._buffer_guidance(state, 0, jax.random.PRNGKey(1), 32, goal_cfg)
+    np.testing.assert_allclose(one, np.broadcast_to([end, far][i], one.shape), atol=5 * traj_cfg.goal_jitter_m)
+    mixed, i = rl._buffer_guidance(state, 0, jax.random.PRNGKey(1), 32, CFG)  # the default: goal mode
     near_far = np.linalg.norm(mixed - far, axis=-1) < np.linalg.norm(mixed - end, axis=-1)
     assert i == -1 and 0 < near_far.sum() < 32
     with pytest.raises(ValueError, match="buffer_guidance"):
