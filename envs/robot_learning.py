@@ -55,7 +55,7 @@ from envs.protocol import ABLATION_TASKS
 
 MODES = ("goal", "explore")
 LEARNING_POLICIES = ("vidbot", "vrb")
-BUFFER_GUIDANCE = ("trajectory", "goal")
+BUFFER_GUIDANCE = ("goal", "trajectory")
 
 
 @dataclasses.dataclass(frozen=True)
