@@ -8,7 +8,8 @@
 # PAPER_VIEWS (0,1,2), DEADLINE (epoch s), EXT_VIEWS (20) EXT_INSTANCES (5) EXT_TRAJ (5), ABL_VIEWS (10)
 # ABL_INSTANCES (2), LIMIT_* (seconds), BASELINES (the baseline policies of step table1_baselines; each run with
 # both protocols, the extended one at BASE_VIEWS (5) BASE_INSTANCES (2) BASE_TRAJ (5)), RL_SEEDS (0,1,2,3,4)
-# RL_EPISODES (12) for step robot_learning (§4.5; resumable: re-running continues its state.npz).
+# RL_EPISODES (12) for step robot_learning (§4.5; resumable: re-running continues its state.npz); RL_ARGS: more
+# flags for experiments/robot_learning.py (e.g. "--buffer-guidance trajectory").
 set -uo pipefail
 OUT=${OUT:-results/device_eval}
 PYTHON=${PYTHON:-python}
@@ -57,7 +58,8 @@ for s in $STEPS; do
           --out-dir "$OUT/baselines" $CKPT_FLAG
       done ;;
     robot_learning) step robot_learning "${LIMIT_RL:-300}" $PYTHON experiments/robot_learning.py \
-      --seeds "${RL_SEEDS:-0,1,2,3,4}" --episodes "${RL_EPISODES:-12}" --backend mjx --out-dir "$OUT/robot_learning" ;;
+      --seeds "${RL_SEEDS:-0,1,2,3,4}" --episodes "${RL_EPISODES:-12}" --backend mjx --out-dir "$OUT/robot_learning" \
+      ${RL_ARGS:-} ;;
     bench_sampling) step bench_sampling "${LIMIT_SAMPLING:-60}" $PYTHON experiments/bench_sampling.py --repeats 3 \
       --dtype bfloat16 --collision field ;;
     bench_extraction) step bench_extraction "${LIMIT_EXTRACTION:-50}" $PYTHON experiments/bench_extraction.py \
