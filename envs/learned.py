@@ -150,29 +150,28 @@ def predict_rows(observations, keys, *, ablation: str = "full", gripper: str = "
     b = len(observations)
     if contact_normals is not None and contact_points is None:
         raise ValueError("contact_normals needs contact_points")
-    extra, names = [], []
-    # (argument here, predict's argument, values, expected shape or None where predict checks it, its use mask
-    # argument or None)
-    overrides = (("goal_points", "goal_points", goal_points, None, use_goal_points),
-                 ("contact_points", "contact_condition", contact_points, (b, 3), use_contact_points),
-                 ("contact_normals", "normal_condition", contact_normals, (b, 3), None))
-    for arg, kwarg, values, shape, use in overrides:
-        if values is None:
-            continue
+
+    def rows_of(values, name: str, shape=None):
+        """Per-row values, checked here (predict cannot see concrete values inside vmap), with a leading axis
+        of 1 per row."""
         if shape is not None and tuple(np.shape(values)) != shape:
-            raise ValueError(f"{arg} must have shape {shape} (camera frame); got {tuple(np.shape(values))}")
-        if not np.all(np.isfinite(np.asarray(values))):  # checked here: predict cannot see inside vmap
-            raise ValueError(f"{arg} contains NaN or inf values")
-        extra.append(jnp.asarray(values, jnp.float32)[:, None])
-        names.append(kwarg)
-        if kwarg != "normal_condition":
-            extra.append((np.ones((b,), bool) if use is None else np.asarray(use, bool))[:, None])
-            names.append("use_" + kwarg)
+            raise ValueError(f"{name} must have shape {shape} (camera frame); got {tuple(np.shape(values))}")
+        if not np.all(np.isfinite(np.asarray(values))):
+            raise ValueError(f"{name} contains NaN or inf values")
+        return jnp.asarray(values, jnp.float32)[:, None]
 
-    def one(o, k, *ex):
-        return affordance.predict(params, o, hand, k, weights, cfg, **dict(zip(names, ex, strict=True)))
+    def use_rows(use):
+        return (np.ones((b,), bool) if use is None else np.asarray(use, bool))[:, None]
 
-    out = jax.vmap(one)(batch, keys, *extra)
+    per_row = {}  # predict's keyword arguments, row-major
+    if goal_points is not None:  # its shape is checked by predict
+        per_row.update(goal_points=rows_of(goal_points, "goal_points"), use_goal_points=use_rows(use_goal_points))
+    if contact_points is not None:
+        per_row.update(contact_condition=rows_of(contact_points, "contact_points", (b, 3)),
+                       use_contact_condition=use_rows(use_contact_points))
+    if contact_normals is not None:
+        per_row.update(normal_condition=rows_of(contact_normals, "contact_normals", (b, 3)))
+    out = jax.vmap(lambda o, k, kw: affordance.predict(params, o, hand, k, weights, cfg, **kw))(batch, keys, per_row)
     return jax.tree.map(lambda a: a[:, 0], out)
 
 

@@ -98,18 +98,15 @@ class LearningConfig:
 class LearnerState:
     """Everything a run needs to continue (host numpy arrays; E environments, C = buffer_size, N episodes).
 
-    contacts (E, C, 3), approaches (E, C, 3), ends (E, C, 3), directions (E, C, 3), lengths (E, C): the valid
-    interactions' contact points, unit approach directions, end points, unit directions and lengths (camera
-    frame, metres); total (E,) valid interactions seen so far (entry ``total % C`` is
-    written next); success, valid, guided (N, E) int8: 1 / 0, or -1 for episodes not run yet.
+    contacts (E, C, 3), approaches (E, C, 3), ends (E, C, 3): the valid interactions' contact points, unit
+    approach directions and end points (camera frame, metres); total (E,) valid interactions seen so far (entry
+    ``total % C`` is written next); success, valid, guided (N, E) int8: 1 / 0, or -1 for episodes not run yet.
     """
 
     episode: int
     contacts: np.ndarray
     approaches: np.ndarray
     ends: np.ndarray
-    directions: np.ndarray
-    lengths: np.ndarray
     total: np.ndarray
     success: np.ndarray
     valid: np.ndarray
@@ -121,11 +118,17 @@ class LearnerState:
         blank = -np.ones((cfg.episodes, num_envs), np.int8)
         return cls(episode=0, contacts=np.zeros((num_envs, c, 3), np.float32),
                    approaches=np.zeros((num_envs, c, 3), np.float32), ends=np.zeros((num_envs, c, 3), np.float32),
-                   directions=np.zeros((num_envs, c, 3), np.float32), lengths=np.zeros((num_envs, c), np.float32),
                    total=np.zeros((num_envs,), np.int64), success=blank, valid=blank.copy(), guided=blank.copy())
 
     def buffer_count(self) -> np.ndarray:
         return np.minimum(self.total, self.ends.shape[1])
+
+    def line(self, j: int, i: int) -> tuple[np.ndarray, np.float32]:
+        """Entry ``i`` of environment ``j`` as a line: (unit direction (3,), length in metres) from its contact
+        to its end."""
+        d = self.ends[j, i] - self.contacts[j, i]
+        length = np.linalg.norm(d)
+        return d / max(float(length), 1e-9), length
 
 
 @dataclasses.dataclass
@@ -265,9 +268,10 @@ def propose(policy: str, env: Environment, j: int, state: LearnerState, key, gui
         else:
             _, contact, normal = standard_contacts([obs], jax.random.split(k_policy)[0], 1)  # as vrb_affordances
             approach = -normal
-        d = state.directions[j, i] + cfg.vrb_direction_noise * np.asarray(jax.random.normal(k_dir, (3,)))
+        direction, length = state.line(j, i)
+        d = direction + cfg.vrb_direction_noise * np.asarray(jax.random.normal(k_dir, (3,)))
         d = d / max(float(np.linalg.norm(d)), 1e-9)
-        length = state.lengths[j, i] * (1.0 + cfg.vrb_length_noise * float(jax.random.normal(k_len, ())))
+        length = length * (1.0 + cfg.vrb_length_noise * float(jax.random.normal(k_len, ())))
         traj = vrb.straight_line(jax.numpy.asarray(contact[0]), jax.numpy.asarray(d, np.float32),
                                  np.float32(max(length, 0.0)), vrb.VrbConfig().horizon)
         return Affordance(contact=contact, approach=approach, trajectory=np.asarray(traj, np.float32)[None])
@@ -326,13 +330,10 @@ def _record(state: LearnerState, j: int, aff: Affordance) -> LearnerState:
     c = np.asarray(aff.contact[0], np.float32)
     tau = np.asarray(aff.trajectory[0], np.float32)
     end = c + tau[-1] - tau[0]
-    length = float(np.linalg.norm(end - c))
     slot = int(state.total[j] % state.ends.shape[1])
     state.contacts[j, slot] = c
     state.approaches[j, slot] = np.asarray(aff.approach[0], np.float32)
     state.ends[j, slot] = end
-    state.directions[j, slot] = (end - c) / max(length, 1e-9)
-    state.lengths[j, slot] = length
     state.total[j] += 1
     return state
 

@@ -206,20 +206,14 @@ def predict(
         if tuple(np.shape(goal_points)) != want:
             raise ValueError(f"goal_points must have shape {want} (camera frame, metres); got "
                              f"{tuple(np.shape(goal_points))}")
-        if use_goal_points is None:
-            use_goal_points = np.ones((b,), bool)
-        if tuple(np.shape(use_goal_points)) != (b,):
-            raise ValueError(f"use_goal_points must have shape ({b},); got {tuple(np.shape(use_goal_points))}")
+        use_goal_points = _checked_row_mask(use_goal_points, b, "use_goal_points")
         _require_finite(goal_points, "goal_points")
-        override = (jnp.asarray(goal_points, jnp.float32), jnp.asarray(use_goal_points, bool))
+        override = (jnp.asarray(goal_points, jnp.float32), use_goal_points)
     if goal_condition is not None:
         goal_condition = _checked_point(goal_condition, obs.rgb.shape[0], "goal_condition")
     if contact_condition is not None:
         b = obs.rgb.shape[0]
-        use = np.ones((b,), bool) if use_contact_condition is None else use_contact_condition
-        if tuple(np.shape(use)) != (b,):
-            raise ValueError(f"use_contact_condition must have shape ({b},); got {tuple(np.shape(use))}")
-        use = jnp.asarray(use, bool)
+        use = _checked_row_mask(use_contact_condition, b, "use_contact_condition")
         normal = None if normal_condition is None else _checked_point(normal_condition, b, "normal_condition")
         contact_condition = (_checked_point(contact_condition, b, "contact_condition"), use, normal)
     elif use_contact_condition is not None or normal_condition is not None:
@@ -231,6 +225,15 @@ def _require_finite(x, name: str) -> None:
     """Raises on NaN / inf in a concrete array (a traced one cannot be inspected here)."""
     if not isinstance(x, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(x))):
         raise ValueError(f"{name} contains NaN or inf values")
+
+
+def _checked_row_mask(use, b: int, name: str) -> Array:
+    """A (B,) bool per-row switch, validated (None: every row) -> bool array."""
+    if use is None:
+        return jnp.ones((b,), bool)
+    if tuple(np.shape(use)) != (b,):
+        raise ValueError(f"{name} must have shape ({b},); got {tuple(np.shape(use))}")
+    return jnp.asarray(use, bool)
 
 
 def _checked_point(x, b: int, name: str) -> Array:
