@@ -5,7 +5,26 @@ import os
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import gc  # noqa: E402
+
 import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _release_compiled_programs():
+    """Drops every compiled XLA program after each test module.
+
+    XLA's CPU client maps about 15 memory regions per compiled program, and JAX keeps each program (every eager op
+    shape included) for the life of the process. One process running the whole suite passed the kernel's
+    ``vm.max_map_count`` (65,530) after about 360 tests; the next compile then failed, and the C++ exception
+    crashed while unwinding (a deadlock under pycolmap's glog signal handler). Tests of one module still share
+    what they compile.
+    """
+    yield
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
 
 
 @pytest.fixture(scope="session")
