@@ -151,26 +151,19 @@ def predict_rows(observations, keys, *, ablation: str = "full", gripper: str = "
     if contact_normals is not None and contact_points is None:
         raise ValueError("contact_normals needs contact_points")
 
-    def rows_of(values, name: str, shape=None):
-        """Per-row values, checked here (predict cannot see concrete values inside vmap), with a leading axis
-        of 1 per row."""
-        if shape is not None and tuple(np.shape(values)) != shape:
-            raise ValueError(f"{name} must have shape {shape} (camera frame); got {tuple(np.shape(values))}")
-        if not np.all(np.isfinite(np.asarray(values))):
-            raise ValueError(f"{name} contains NaN or inf values")
-        return jnp.asarray(values, jnp.float32)[:, None]
-
-    def use_rows(use):
-        return (np.ones((b,), bool) if use is None else np.asarray(use, bool))[:, None]
-
-    per_row = {}  # predict's keyword arguments, row-major
+    # predict's keyword arguments per row, checked here: predict cannot see concrete values inside vmap
+    per_row = {}
     if goal_points is not None:  # its shape is checked by predict
-        per_row.update(goal_points=rows_of(goal_points, "goal_points"), use_goal_points=use_rows(use_goal_points))
+        affordance.require_finite(goal_points, "goal_points")
+        per_row.update(goal_points=jnp.asarray(goal_points, jnp.float32),
+                       use_goal_points=affordance.checked_row_mask(use_goal_points, b, "use_goal_points"))
     if contact_points is not None:
-        per_row.update(contact_condition=rows_of(contact_points, "contact_points", (b, 3)),
-                       use_contact_condition=use_rows(use_contact_points))
+        per_row.update(contact_condition=affordance.checked_points(contact_points, b, "contact_points"),
+                       use_contact_condition=affordance.checked_row_mask(use_contact_points, b,
+                                                                         "use_contact_points"))
     if contact_normals is not None:
-        per_row.update(normal_condition=rows_of(contact_normals, "contact_normals", (b, 3)))
+        per_row.update(normal_condition=affordance.checked_points(contact_normals, b, "contact_normals"))
+    per_row = jax.tree.map(lambda a: a[:, None], per_row)  # each row sees a batch of 1
     out = jax.vmap(lambda o, k, kw: affordance.predict(params, o, hand, k, weights, cfg, **kw))(batch, keys, per_row)
     return jax.tree.map(lambda a: a[:, 0], out)
 

@@ -206,28 +206,28 @@ def predict(
         if tuple(np.shape(goal_points)) != want:
             raise ValueError(f"goal_points must have shape {want} (camera frame, metres); got "
                              f"{tuple(np.shape(goal_points))}")
-        use_goal_points = _checked_row_mask(use_goal_points, b, "use_goal_points")
-        _require_finite(goal_points, "goal_points")
+        use_goal_points = checked_row_mask(use_goal_points, b, "use_goal_points")
+        require_finite(goal_points, "goal_points")
         override = (jnp.asarray(goal_points, jnp.float32), use_goal_points)
     if goal_condition is not None:
-        goal_condition = _checked_point(goal_condition, obs.rgb.shape[0], "goal_condition")
+        goal_condition = checked_points(goal_condition, obs.rgb.shape[0], "goal_condition")
     if contact_condition is not None:
         b = obs.rgb.shape[0]
-        use = _checked_row_mask(use_contact_condition, b, "use_contact_condition")
-        normal = None if normal_condition is None else _checked_point(normal_condition, b, "normal_condition")
-        contact_condition = (_checked_point(contact_condition, b, "contact_condition"), use, normal)
+        use = checked_row_mask(use_contact_condition, b, "use_contact_condition")
+        normal = None if normal_condition is None else checked_points(normal_condition, b, "normal_condition")
+        contact_condition = (checked_points(contact_condition, b, "contact_condition"), use, normal)
     elif use_contact_condition is not None or normal_condition is not None:
         raise ValueError("use_contact_condition and normal_condition need contact_condition")
     return _predict(params, obs, hand_points, key, weights, config, override, goal_condition, contact_condition)
 
 
-def _require_finite(x, name: str) -> None:
+def require_finite(x, name: str) -> None:
     """Raises on NaN / inf in a concrete array (a traced one cannot be inspected here)."""
     if not isinstance(x, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(x))):
         raise ValueError(f"{name} contains NaN or inf values")
 
 
-def _checked_row_mask(use, b: int, name: str) -> Array:
+def checked_row_mask(use, b: int, name: str) -> Array:
     """A (B,) bool per-row switch, validated (None: every row) -> bool array."""
     if use is None:
         return jnp.ones((b,), bool)
@@ -236,11 +236,11 @@ def _checked_row_mask(use, b: int, name: str) -> Array:
     return jnp.asarray(use, bool)
 
 
-def _checked_point(x, b: int, name: str) -> Array:
+def checked_points(x, b: int, name: str) -> Array:
     """A (B, 3) camera-frame point override, validated -> float32."""
     if tuple(np.shape(x)) != (b, 3):
         raise ValueError(f"{name} must have shape ({b}, 3) (camera frame, metres); got {tuple(np.shape(x))}")
-    _require_finite(x, name)
+    require_finite(x, name)
     return jnp.asarray(x, jnp.float32)
 
 
