@@ -5,7 +5,20 @@ import os
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import atexit  # noqa: E402
 import gc  # noqa: E402
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
+
+# One persistent compilation cache for the session, fresh each run: many modules compile the same programs (the
+# tiny release's predict, the executor templates), and the per-module cache clearing below would otherwise make
+# each module compile them again; subprocesses (the CLI tests) inherit it through the environment. A cached
+# program is the compiled program, so results are unchanged.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _xla_cache = tempfile.mkdtemp(prefix="vidbot-jax-tests-xla-")
+    atexit.register(shutil.rmtree, _xla_cache, True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _xla_cache
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 
 import pytest  # noqa: E402
 

@@ -7,7 +7,7 @@ import pytest
 
 from vidbot_jax import diffusion, fine, guidance, tsdf
 from vidbot_jax.train import fine_step, sharding
-from vidbot_jax.train.coarse_step import init_state, make_train_step
+from vidbot_jax.train.coarse_step import make_init_state, make_train_step
 from vidbot_jax.train.optim import OptimConfig, make_optimizer
 
 CFG = fine.FineConfig(horizon=16, tsdf_resolution=8, feature_dim=8, tsdf_unet_features=(8, 16), unet_base=16,
@@ -36,8 +36,10 @@ def make_batch(seed=0):
 def trained():
     task = fine_step.FineTask(model=CFG, num_steps=STEPS, cond_dropout=0.0, goal_noise_m=0.0, goal_dropout=0.0)
     tx = make_optimizer(OptimConfig(learning_rate=2e-3, warmup_steps=50, total_steps=700, weight_decay=0.0))
-    state = init_state(task, tx, jax.random.PRNGKey(0))
-    step = make_train_step(task, tx, 0.99, sharding.data_mesh())
+    mesh = sharding.data_mesh()
+    # Born on the mesh, as the step returns it: a host-placed state would compile the step a second time.
+    state = make_init_state(task, tx, mesh)(jax.random.PRNGKey(0))
+    step = make_train_step(task, tx, 0.99, mesh)
     batch = make_batch()
     first = None
     for _ in range(700):
@@ -76,6 +78,7 @@ def test_sampled_trajectories_within_1cm_of_training_trajectories(trained):
 
 def test_eval_loss_is_deterministic(trained):
     task, state, batch, _, _ = trained
-    a = task.loss(state.params, batch, None)[0]
-    b = task.loss(state.params, batch, None)[0]
+    eval_loss = jax.jit(lambda p: task.loss(p, batch, None)[0])  # jitted: op-by-op dispatch is slower here
+    a = eval_loss(state.params)
+    b = eval_loss(state.params)
     assert float(a) == float(b)
