@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from random_params import numpy_params
 
 from vidbot_jax import affordance, coarse, diffusion, fine, geometry, guidance, raycast
 from vidbot_jax.train.fine_step import FineTask
@@ -35,9 +36,9 @@ def setup():
                                   goal_cfg=CFG.goal, text_encoder=fake_text)
     key = jax.random.key(0)
     kg, kc, kf = jax.random.split(key, 3)
-    params = affordance.AffordanceParams(
+    params = numpy_params(lambda kg, kc, kf: affordance.AffordanceParams(
         goal=coarse.init_goal(CFG.goal, kg), contact=coarse.init_contact(CFG.contact, kc),
-        fine=FineTask(model=FINE).init_params(kf))
+        fine=FineTask(model=FINE).init_params(kf)), kg, kc, kf)
     hand = jnp.asarray(guidance.sample_surface_points([guidance.Primitive("box", (0.04, 0.01, 0.02))], 32))
     return obs, params, hand
 

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from random_params import numpy_params
 
 from vidbot_jax import diffusion, fine
 
@@ -31,7 +32,7 @@ def inputs(key, b=B, cfg=TINY):
 @pytest.fixture(scope="module")
 def model_and_params():
     model = fine.FineModel(TINY)
-    params = jax.jit(model.init)(jax.random.key(0), **inputs(jax.random.key(1)))
+    params = numpy_params(model.init, jax.random.key(0), **inputs(jax.random.key(1)))
     return model, params
 
 

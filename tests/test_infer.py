@@ -22,28 +22,16 @@ def make_tiny_release(path):
     import dataclasses
 
     import jax
+    from random_params import numpy_params
 
     from vidbot_jax import coarse, pretrained
-    from vidbot_jax.affordance import AffordanceConfig, AffordanceParams
+    from vidbot_jax.affordance import AffordanceConfig
     from vidbot_jax.train.fine_cli import small_fine_config
 
     cfg = AffordanceConfig(goal=coarse.tiny_goal_config(32, 56), contact=coarse.tiny_contact_config(),
                            fine=dataclasses.replace(small_fine_config(), horizon=16))
-    shapes = jax.eval_shape(lambda k: pretrained.init_params(cfg, k), jax.random.key(0))
-    rng = np.random.default_rng(0)
-
-    def draw(name, s):
-        if name.endswith("scale"):
-            return np.ones(s.shape, np.float32)
-        if name.endswith("bias"):
-            return np.zeros(s.shape, np.float32)
-        fan_in = int(np.prod(s.shape[:-1])) if len(s.shape) > 1 else 1
-        return (rng.normal(size=s.shape) / np.sqrt(max(fan_in, 1))).astype(np.float32)
-
-    trees = {m: pretrained.unflatten_params({k: draw(k, v) for k, v in
-                                             pretrained.flatten_params(getattr(shapes, m)).items()})
-             for m in pretrained.MODELS}
-    pretrained.save_release(path, AffordanceParams(**trees), cfg, info={"note": "test"})
+    params = numpy_params(lambda k: pretrained.init_params(cfg, k), jax.random.key(0))
+    pretrained.save_release(path, params, cfg, info={"note": "test"})
     return path
 
 

@@ -5,6 +5,7 @@ import json
 import jax
 import numpy as np
 import pytest
+from random_params import numpy_params
 
 from vidbot_jax import affordance, coarse, fine, pretrained
 
@@ -17,7 +18,7 @@ CFG = affordance.AffordanceConfig(goal=coarse.tiny_goal_config(32, 56), contact=
 
 @pytest.fixture(scope="module")
 def params():
-    return pretrained.init_params(CFG, jax.random.key(0))
+    return numpy_params(lambda k: pretrained.init_params(CFG, k), jax.random.key(0))
 
 
 def test_round_trip_is_float16_exact_and_restores_configs(tmp_path, params):

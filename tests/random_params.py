@@ -1,0 +1,31 @@
+"""Random-weight parameters for tests, without running a model's ``init``.
+
+A model's init, op by op or jitted, takes half a minute to a minute per model on a 2-core CPU (it traces and
+compiles the whole forward pass). Tests that only need *some* weights take the init's shapes from
+``jax.eval_shape`` and draw the values in numpy: scales 1, biases 0, other weights N(0, 1 / fan_in).
+"""
+
+import jax
+import numpy as np
+
+
+def _leaf_name(path) -> str:
+    last = path[-1] if path else None
+    return str(getattr(last, "key", getattr(last, "name", "")))
+
+
+def numpy_params(init_fn, *args, seed: int = 0, **kwargs):
+    """The pytree ``init_fn(*args, **kwargs)`` would return, with numpy-drawn float32 values."""
+    shapes = jax.eval_shape(init_fn, *args, **kwargs)
+    rng = np.random.default_rng(seed)
+
+    def draw(path, s):
+        name = _leaf_name(path)
+        if name.endswith("scale"):
+            return np.ones(s.shape, np.float32)
+        if name.endswith("bias"):
+            return np.zeros(s.shape, np.float32)
+        fan_in = int(np.prod(s.shape[:-1])) if len(s.shape) > 1 else 1
+        return (rng.normal(size=s.shape) / np.sqrt(max(fan_in, 1))).astype(np.float32)
+
+    return jax.tree_util.tree_map_with_path(draw, shapes)
