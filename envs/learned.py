@@ -129,14 +129,16 @@ def predict_observations(observations, key, *, ablation: str = "full", gripper: 
 
 def predict_rows(observations, keys, *, ablation: str = "full", gripper: str = "franka",
                  checkpoint: str | None = None, base_config=None, goal_points=None, use_goal_points=None,
-                 contact_points=None, use_contact_points=None, contact_normals=None):
+                 contact_points=None, use_contact_points=None, contact_normals=None, path_points=None,
+                 use_path_points=None, path_weight: float | None = None):
     """``predict_observations`` for several observations sharing an instruction in ONE vmapped call, row j
     drawing with its own ``keys[j]`` exactly as ``predict_observations([observations[j]], keys[j], ...)`` does
     (so a row's result depends on its key only, not on the rows beside it). ``keys`` (B,) PRNG keys;
     ``goal_points`` (B, G, 3) / ``use_goal_points`` (B,) as there; ``contact_points`` (B, 3) /
     ``use_contact_points`` (B,) / ``contact_normals`` (B, 3): ``affordance.predict``'s ``contact_condition`` /
-    ``use_contact_condition`` / ``normal_condition`` per row (camera frame, metres). -> Affordance with leading
-    axis B."""
+    ``use_contact_condition`` / ``normal_condition`` per row, and ``path_points`` (B, H, 3) /
+    ``use_path_points`` (B,) its J_path reference paths (camera frame, metres), ``path_weight`` J_path's
+    weight (None: ``GuidanceWeights``' default). -> Affordance with leading axis B."""
     from vidbot_jax import affordance
 
     instruction = _shared_instruction(observations)
@@ -144,6 +146,8 @@ def predict_rows(observations, keys, *, ablation: str = "full", gripper: str = "
     if keys.shape[0] != len(observations):
         raise ValueError(f"keys needs one key per observation ({len(observations)}); got shape {keys.shape}")
     cfg, params, weights = _model_for(instruction, checkpoint, base_config, ablation)
+    if path_weight is not None:
+        weights = weights.replace(path=jnp.float32(path_weight))
     rows = [model_observation(o, cfg.goal) for o in observations]  # each with a leading axis of 1
     batch = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *rows)
     hand = hand_points(gripper, cfg.hand_points)
@@ -163,6 +167,12 @@ def predict_rows(observations, keys, *, ablation: str = "full", gripper: str = "
                                                                          "use_contact_points"))
     if contact_normals is not None:
         per_row.update(normal_condition=affordance.checked_points(contact_normals, b, "contact_normals"))
+    if path_points is not None:  # its shape is checked by predict
+        affordance.require_finite(path_points, "path_points")
+        per_row.update(path_points=jnp.asarray(path_points, jnp.float32),
+                       use_path_points=affordance.checked_row_mask(use_path_points, b, "use_path_points"))
+    elif use_path_points is not None:
+        raise ValueError("use_path_points needs path_points")
     per_row = jax.tree.map(lambda a: a[:, None], per_row)  # each row sees a batch of 1
     out = jax.vmap(lambda o, k, kw: affordance.predict(params, o, hand, k, weights, cfg, **kw))(batch, keys, per_row)
     return jax.tree.map(lambda a: a[:, 0], out)

@@ -31,7 +31,15 @@ interaction goes:
 - ``vrb``: the entry's contact (+ the same noise) and approach, and its line's direction and length, perturbed.
 
 (The trajectory mode was meant to let a remembered grasp be reused, since the grasp decides most outcomes; on
-the 2-core CPU, 2 seeds x 6 episodes, it gained nothing over the paired control: see experiments/README.md.)
+the 2-core CPU, 2 seeds x 6 episodes, it gained nothing over the paired control: see experiments/README.md.
+Each replay samples a new path, and the path decides whether the grasp holds.)
+
+``buffer_guidance="path"`` replays one entry as the trajectory mode does and also remembers its whole path:
+
+- ``vidbot``: as ``"trajectory"``, plus J_path (``path_weight``) pulling every waypoint toward the entry's path
+  moved to the jittered contact (``vidbot_jax.affordance.predict(path_points=)``): the model still samples, the
+  buffer guides the whole path instead of its end only.
+- ``vrb``: as ``"trajectory"`` (its lines are straight: the direction and length are the whole path).
 
 Recorded per episode and environment: the task success (ground truth, never shown to the agent), the agent's
 validity signal and whether the buffer guided the draw. Environment j of seed s (instance seed s, evaluation
@@ -52,10 +60,11 @@ from flax import struct
 
 from envs.executor import Affordance, ExecConfig
 from envs.protocol import ABLATION_TASKS
+from vidbot_jax.fine import FineConfig
 
 MODES = ("goal", "explore")
 LEARNING_POLICIES = ("vidbot", "vrb")
-BUFFER_GUIDANCE = ("goal", "trajectory")
+BUFFER_GUIDANCE = ("goal", "trajectory", "path")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,9 +79,13 @@ class LearningConfig:
     buffer_size: int = 16  # per environment; the oldest entry is overwritten when full
     goal_iou: float = 0.2  # goal reached: final part mask nearer the goal image's than the initial's, IoU >= this
     change_min: float = 0.25  # exploration: 1 - IoU(final, initial part mask) of a valid interaction
-    buffer_guidance: str = "goal"  # "goal" (end points only) | "trajectory" (contact, approach, end of one entry)
+    # "goal" (end points only) | "trajectory" (contact, approach, end of one entry) | "path" (and its whole path)
+    buffer_guidance: str = "goal"
+    path_weight: float = 100.0  # J_path's weight in the path mode (as J_goal's; see guidance.path_cost)
     goal_jitter_m: float = 0.01  # std of the noise on buffer goal points
-    contact_jitter_m: float = 0.005  # std of the noise on a buffer contact point (trajectory guidance)
+    # Std of the noise on a replayed contact point (trajectory and path guidance). 0: the remembered grasp
+    # exactly; 5 mm of noise already loses the drawer handle in most replays (experiments/README.md).
+    contact_jitter_m: float = 0.0
     vrb_direction_noise: float = 0.15  # std of the perturbation added to a buffer direction (unit vector)
     vrb_length_noise: float = 0.1  # relative std of the perturbation of a buffer length
     num_samples: int = 8  # vidbot's N (diffusion samples per draw; the top-ranked one is executed)
@@ -99,26 +112,30 @@ class LearnerState:
     """Everything a run needs to continue (host numpy arrays; E environments, C = buffer_size, N episodes).
 
     contacts (E, C, 3), approaches (E, C, 3), ends (E, C, 3): the valid interactions' contact points, unit
-    approach directions and end points (camera frame, metres); total (E,) valid interactions seen so far (entry
-    ``total % C`` is written next); success, valid, guided (N, E) int8: 1 / 0, or -1 for episodes not run yet.
+    approach directions and end points (camera frame, metres); paths (E, C, H, 3): their paths as displacements
+    from the contact (waypoint 0 is zero; resampled to H waypoints where a policy's horizon differs); total (E,)
+    valid interactions seen so far (entry ``total % C`` is written next); success, valid, guided (N, E) int8:
+    1 / 0, or -1 for episodes not run yet.
     """
 
     episode: int
     contacts: np.ndarray
     approaches: np.ndarray
     ends: np.ndarray
+    paths: np.ndarray
     total: np.ndarray
     success: np.ndarray
     valid: np.ndarray
     guided: np.ndarray
 
     @classmethod
-    def empty(cls, num_envs: int, cfg: LearningConfig) -> LearnerState:
+    def empty(cls, num_envs: int, cfg: LearningConfig, horizon: int = FineConfig.horizon) -> LearnerState:
         c = cfg.buffer_size
         blank = -np.ones((cfg.episodes, num_envs), np.int8)
         return cls(episode=0, contacts=np.zeros((num_envs, c, 3), np.float32),
                    approaches=np.zeros((num_envs, c, 3), np.float32), ends=np.zeros((num_envs, c, 3), np.float32),
-                   total=np.zeros((num_envs,), np.int64), success=blank, valid=blank.copy(), guided=blank.copy())
+                   paths=np.zeros((num_envs, c, horizon, 3), np.float32), total=np.zeros((num_envs,), np.int64),
+                   success=blank, valid=blank.copy(), guided=blank.copy())
 
     def buffer_count(self) -> np.ndarray:
         return np.minimum(self.total, self.ends.shape[1])
@@ -228,20 +245,25 @@ def _vidbot_draws(observations: list, js: list[int], state: LearnerState, keys: 
     goals, contacts = np.zeros((n, g, 3), np.float32), np.zeros((n, 3), np.float32)
     normals = np.tile(np.asarray([0.0, 0.0, -1.0], np.float32), (n, 1))
     use_contact = np.zeros((n,), bool)
+    paths = np.zeros((n, state.paths.shape[2], 3), np.float32)
     k_policy = []
     for r, (j, k, gd) in enumerate(zip(js, keys, guided, strict=True)):
         k_buffer, k_p = jax.random.split(k)
         k_policy.append(k_p)
         if gd:
             # The goal mode draws from k_buffer itself, so its runs repeat those made before the trajectory mode.
-            k_goal, k_contact = jax.random.split(k_buffer) if cfg.buffer_guidance == "trajectory" else (k_buffer, None)
+            k_goal, k_contact = jax.random.split(k_buffer) if cfg.buffer_guidance != "goal" else (k_buffer, None)
             goals[r], i = _buffer_guidance(state, j, k_goal, g, cfg)
             if i >= 0:
                 contacts[r], use_contact[r] = _buffer_contact(state, j, i, k_contact, cfg), True
                 normals[r] = -state.approaches[j, i]
+                paths[r] = contacts[r] + state.paths[j, i]
+    # The path mode's arguments are passed only there, so the other modes keep their compiled programs.
+    by_path = (dict(path_points=paths, use_path_points=use_contact, path_weight=cfg.path_weight)
+               if cfg.buffer_guidance == "path" else {})
     aff = predict_rows(observations, jax.numpy.stack(k_policy), gripper=cfg.gripper, base_config=base,
                        goal_points=goals, use_goal_points=np.asarray(guided, bool), contact_points=contacts,
-                       use_contact_points=use_contact, contact_normals=normals)
+                       use_contact_points=use_contact, contact_normals=normals, **by_path)
     out = to_env_affordance(aff, 1)
     return [Affordance(contact=out.contact[i:i + 1], approach=out.approach[i:i + 1],
                        trajectory=out.trajectory[i:i + 1]) for i in range(n)]
@@ -262,7 +284,7 @@ def propose(policy: str, env: Environment, j: int, state: LearnerState, key, gui
             return vrb_affordances([obs], k_policy, 1)
         k_idx, k_dir, k_len = jax.random.split(k_buffer, 3)
         i = int(jax.random.randint(k_idx, (), 0, int(state.buffer_count()[j])))
-        if cfg.buffer_guidance == "trajectory":
+        if cfg.buffer_guidance in ("trajectory", "path"):
             contact = _buffer_contact(state, j, i, jax.random.fold_in(k_buffer, 1), cfg)[None]
             approach = state.approaches[j, i][None].astype(np.float32)
         else:
@@ -334,8 +356,17 @@ def _record(state: LearnerState, j: int, aff: Affordance) -> LearnerState:
     state.contacts[j, slot] = c
     state.approaches[j, slot] = np.asarray(aff.approach[0], np.float32)
     state.ends[j, slot] = end
+    state.paths[j, slot] = resample_path(tau - tau[0], state.paths.shape[2])
     state.total[j] += 1
     return state
+
+
+def resample_path(path: np.ndarray, horizon: int) -> np.ndarray:
+    """(H', 3) waypoints -> (horizon, 3) by linear interpolation over the normalised time (the same ends)."""
+    if path.shape[0] == horizon:
+        return path.astype(np.float32)
+    t_in, t_out = np.linspace(0.0, 1.0, path.shape[0]), np.linspace(0.0, 1.0, horizon)
+    return np.stack([np.interp(t_out, t_in, path[:, d]) for d in range(3)], axis=-1).astype(np.float32)
 
 
 def save_state(path: Path, state: LearnerState, meta: dict) -> None:
@@ -388,7 +419,12 @@ def run_learning(policy, tasks=ABLATION_TASKS, seeds=(0, 1, 2, 3, 4), cfg: Learn
             return [draw(envs[j], j, state, k, g, cfg) for j, k, g in zip(js, keys, guided, strict=True)]
     meta = {"policy": name, "tasks": task_ids, "seeds": seeds, "config": dataclasses.asdict(cfg)}
     path = None
-    state = LearnerState.empty(len(envs), cfg)
+    horizon = FineConfig.horizon
+    if policy == "vidbot":  # the buffer keeps paths at the model's horizon (J_path compares them waypoint-wise)
+        from envs.learned import load_model
+
+        horizon = load_model(None)[0].fine.horizon
+    state = LearnerState.empty(len(envs), cfg, horizon)
     if out_dir is not None:
         path = Path(out_dir) / "state.npz"
         path.parent.mkdir(parents=True, exist_ok=True)

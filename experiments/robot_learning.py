@@ -97,7 +97,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--replace-prob", type=float, default=LearningConfig.replace_prob)
     ap.add_argument("--num-samples", type=int, default=LearningConfig.num_samples)
     ap.add_argument("--buffer-guidance", default=LearningConfig.buffer_guidance, choices=BUFFER_GUIDANCE,
-                    help="trajectory: a buffer entry's contact and end guide a draw; goal: end points only")
+                    help="goal: buffer end points guide J_goal; trajectory: a buffer entry's contact, approach and "
+                         "end guide a draw; path: and J_path pulls the whole path toward the entry's")
+    ap.add_argument("--path-weight", type=float, default=LearningConfig.path_weight,
+                    help="J_path's weight in the path mode")
+    ap.add_argument("--contact-jitter-m", type=float, default=LearningConfig.contact_jitter_m,
+                    help="std (m) of the noise on a replayed contact (trajectory and path modes)")
     ap.add_argument("--backend", default=LearningConfig.backend, choices=("mjx", "cpu"))
     ap.add_argument("--max-episodes", type=int, default=None, help="stop after this many episodes per run "
                                                                    "(re-run to resume)")
@@ -112,7 +117,8 @@ def main(argv=None) -> dict:
 
     def run(policy: str, mode: str, replace_prob: float, name: str):
         cfg = LearningConfig(mode=mode, episodes=args.episodes, replace_prob=replace_prob,
-                             num_samples=args.num_samples, backend=args.backend, buffer_guidance=args.buffer_guidance)
+                             num_samples=args.num_samples, backend=args.backend, buffer_guidance=args.buffer_guidance,
+                             path_weight=args.path_weight, contact_jitter_m=args.contact_jitter_m)
         t0 = time.time()
         state, _ = run_learning(policy, tasks=args.tasks, seeds=seeds, cfg=cfg, out_dir=out / name,
                                 max_episodes=args.max_episodes)

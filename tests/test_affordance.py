@@ -108,6 +108,33 @@ def test_buffer_goal_points_replace_the_goal_candidates_of_j_goal(setup):
         affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, goal_points=pts[:, :3])
 
 
+def test_path_points_pull_the_samples_toward_a_remembered_path_only_where_used(setup):
+    """J_path (§4.5, buffer path replay): where ``use_path_points`` is set the costs report it and it changes
+    the samples (whether it brings them nearer depends on the denoiser's response: tests/test_diffusion.py); a
+    row that does not use it keeps the plain trajectories and costs; wrong shapes and a mask without paths are
+    refused."""
+    obs, params, hand = setup
+    w = guidance.ARTICULATE.weights
+    plain = affordance.predict(params, obs, hand, jax.random.key(4), w, CFG)
+    start = np.asarray(plain.contact[0])
+    ref = (start + np.linspace(0.0, 1.0, FINE.horizon)[:, None] * np.asarray([0.0, -0.15, -0.05]))[None]
+    ref = ref.astype(np.float32)
+    on = affordance.predict(params, obs, hand, jax.random.key(4), w.replace(path=jnp.float32(200.0)), CFG,
+                            path_points=ref, use_path_points=np.asarray([True]))
+    expected = np.sum((np.asarray(on.trajectories[0]) - ref[0]) ** 2, axis=(-2, -1))
+    np.testing.assert_allclose(np.asarray(on.costs["path"][0]), expected, rtol=1e-4)
+    assert float(np.max(np.abs(np.asarray(on.trajectories) - np.asarray(plain.trajectories)))) > 1e-4
+    assert "path" not in plain.costs
+    off = affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, path_points=ref,
+                             use_path_points=np.asarray([False]))
+    np.testing.assert_allclose(np.asarray(off.trajectories), np.asarray(plain.trajectories), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(off.total_cost), np.asarray(plain.total_cost), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="path_points must have shape"):
+        affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, path_points=ref[:, 1:])
+    with pytest.raises(ValueError, match="use_path_points needs path_points"):
+        affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, use_path_points=np.asarray([True]))
+
+
 def test_contact_condition_replaces_the_contact_only_where_it_is_used(setup):
     """A buffer contact and approach (§4.5) become the start point of every sample in their row and its grasp
     normal; a row that does not use them keeps the model's contact, normal and trajectories; a use mask or normal

@@ -93,6 +93,32 @@ def test_guidance_lowers_costs_and_moves_toward_goal_and_out_of_obstacle(setup, 
     np.testing.assert_allclose(on.trajectories[:, 0], np.broadcast_to(setup["line"][0], (N, 3)), atol=1e-5)
 
 
+def test_path_guidance_pulls_the_samples_onto_a_reference_path(setup):
+    """J_path: guided toward a reference path (a bent detour around the box), the samples end nearer it than
+    unguided with the same key, and the start stays pinned; a scene whose path is switched off samples as one
+    without a path."""
+    weights = guidance.GuidanceWeights(goal=0.0, collide=0.0, normal=0.0, path=300.0)
+    base = dict(num_samples=N, horizon=HORIZON, cfg_weight=0.0)
+    den = leaky_denoiser(setup["line_n"])
+    s = jnp.linspace(0, 1, HORIZON)[:, None]
+    c, g = setup["line"][0], setup["goal"]
+    ref = c + s * (g - c) + jnp.sin(jnp.pi * s) * jnp.array([0.0, 0.0, -0.2])
+    scene = setup["scene"].replace(path=ref, path_valid=jnp.asarray(True))
+    args = (setup["schedule"], setup["normalizer"])
+    off = diffusion.sample_jit(den, *args, scene, weights, jax.random.key(4),
+                               diffusion.SamplerConfig(guide=False, **base))
+    on = diffusion.sample_jit(den, *args, scene, weights, jax.random.key(4), diffusion.SamplerConfig(**base))
+    dist = lambda out: float(jnp.mean(jnp.linalg.norm(out.trajectories - ref, axis=-1)))  # noqa: E731
+    assert dist(on) < 0.7 * dist(off), (dist(on), dist(off))  # the leaky stand-in follows x_k by 0.3 only
+    assert float(on.costs["path"].mean()) < float(off.costs["path"].mean())
+    np.testing.assert_allclose(on.trajectories[:, 0], np.broadcast_to(c, (N, 3)), atol=1e-5)
+    unused = scene.replace(path_valid=jnp.asarray(False))
+    a = diffusion.sample_jit(den, *args, unused, weights, jax.random.key(4), diffusion.SamplerConfig(**base))
+    b = diffusion.sample_jit(den, *args, setup["scene"], weights, jax.random.key(4), diffusion.SamplerConfig(**base))
+    np.testing.assert_allclose(a.trajectories, b.trajectories, atol=1e-6)
+    np.testing.assert_allclose(a.costs["path"], 0.0)
+
+
 def test_same_key_same_samples_and_vmap_over_samples_equals_loop(setup):
     den = leaky_denoiser(setup["line_n"])
     cfg = diffusion.SamplerConfig(num_samples=N, horizon=HORIZON, cfg_weight=0.0)

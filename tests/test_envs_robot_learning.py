@@ -74,7 +74,7 @@ def test_buffer_remembers_the_contact_and_trajectory_guidance_replays_one_entry(
     np.testing.assert_allclose(state.approaches[0, 0], gt.approach[0], atol=1e-6)
     end = gt.contact[0] + gt.trajectory[0, -1] - gt.trajectory[0, 0]
     aff = rl.propose("vrb", drawer, 0, state, jax.random.PRNGKey(5), True, traj_cfg)
-    assert np.linalg.norm(aff.contact[0] - gt.contact[0]) < 5 * traj_cfg.contact_jitter_m
+    assert np.linalg.norm(aff.contact[0] - gt.contact[0]) <= 5 * traj_cfg.contact_jitter_m + 1e-6
     np.testing.assert_allclose(aff.approach[0], gt.approach[0], atol=1e-6)
     np.testing.assert_allclose(aff.trajectory[0, 0], aff.contact[0], atol=1e-5)
     step = aff.trajectory[0, -1] - aff.trajectory[0, 0]
@@ -87,6 +87,12 @@ def test_buffer_remembers_the_contact_and_trajectory_guidance_replays_one_entry(
     one, i = rl._buffer_guidance(state, 0, jax.random.PRNGKey(1), 32, traj_cfg)
     assert i in (0, 1)
     np.testing.assert_allclose(one, np.broadcast_to([end, far][i], one.shape), atol=5 * traj_cfg.goal_jitter_m)
+    # the whole path is remembered as displacements from the contact, resampled to the buffer's horizon
+    np.testing.assert_allclose(state.paths[0, 1, -1], far - other.contact[0], atol=1e-5)
+    np.testing.assert_allclose(state.paths[0, :2, 0], 0.0, atol=1e-6)
+    short = rl.LearnerState.empty(1, traj_cfg, horizon=5)
+    short = rl._record(short, 0, gt)
+    np.testing.assert_allclose(short.paths[0, 0, [0, -1]], [np.zeros(3), end - gt.contact[0]], atol=1e-5)
     mixed, i = rl._buffer_guidance(state, 0, jax.random.PRNGKey(1), 32, CFG)  # the default: goal mode
     near_far = np.linalg.norm(mixed - far, axis=-1) < np.linalg.norm(mixed - end, axis=-1)
     assert i == -1 and 0 < near_far.sum() < 32

@@ -38,6 +38,19 @@ def test_goal_cost_is_squared_distance_to_nearest_candidate():
                                np.sum((end - np.asarray(goals)[3]) ** 2, -1), rtol=1e-5)
 
 
+def test_path_cost_is_summed_squared_waypoint_distance_and_switches_off():
+    traj = random_traj(jax.random.key(0))
+    path = jax.random.normal(jax.random.key(1), traj.shape[1:])
+    expected = np.sum((np.asarray(traj) - np.asarray(path)) ** 2, axis=(-2, -1))
+    np.testing.assert_allclose(guidance.path_cost(traj, path), expected, rtol=1e-5)
+    np.testing.assert_allclose(guidance.path_cost(traj, path, jnp.asarray(False)), 0.0)
+    # Its gradient pulls each waypoint toward its counterpart.
+    g = jax.grad(lambda t: jnp.sum(guidance.path_cost(t, path)))(traj)
+    np.testing.assert_allclose(g, 2.0 * (np.asarray(traj) - np.asarray(path)), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="path must have shape"):
+        guidance.path_cost(traj, path[:-1])
+
+
 def test_contact_cost_uses_first_waypoint():
     traj = random_traj(jax.random.key(2))
     contacts = jnp.asarray(traj[1, 0])[None]

@@ -170,6 +170,8 @@ def predict(
     contact_condition: Array | None = None,
     use_contact_condition: Array | None = None,
     normal_condition: Array | None = None,
+    path_points: Array | None = None,
+    use_path_points: Array | None = None,
 ) -> Affordance:
     """Batched inference: ``obs`` with leading axis B -> :class:`Affordance` with leading axis B.
 
@@ -193,6 +195,9 @@ def predict(
       normal_condition: optional (B, 3) unit surface normal at ``contact_condition`` (camera frame, facing the
         camera; the approach is its opposite) that replaces the estimated grasp normal where
         ``use_contact_condition`` is set: a remembered interaction's approach. Needs ``contact_condition``.
+      path_points: optional (B, H, 3) camera-frame reference paths (H = the fine model's horizon) that J_path
+        (``weights.path``) pulls the samples toward where ``use_path_points`` (B,) bool is set (default: every
+        row): test-time guidance toward a remembered interaction (§4.5); it enters the ranking too.
 
     The ablations V2-V4 only zero a guidance weight, so they run the full model's compiled program.
     """
@@ -218,7 +223,19 @@ def predict(
         contact_condition = (checked_points(contact_condition, b, "contact_condition"), use, normal)
     elif use_contact_condition is not None or normal_condition is not None:
         raise ValueError("use_contact_condition and normal_condition need contact_condition")
-    return _predict(params, obs, hand_points, key, weights, config, override, goal_condition, contact_condition)
+    path = None
+    if path_points is not None:
+        b = obs.rgb.shape[0]
+        want = (b, config.fine.horizon, 3)
+        if tuple(np.shape(path_points)) != want:
+            raise ValueError(f"path_points must have shape {want} (B, horizon, 3; camera frame, metres); got "
+                             f"{tuple(np.shape(path_points))}")
+        require_finite(path_points, "path_points")
+        path = (jnp.asarray(path_points, jnp.float32), checked_row_mask(use_path_points, b, "use_path_points"))
+    elif use_path_points is not None:
+        raise ValueError("use_path_points needs path_points")
+    return _predict(params, obs, hand_points, key, weights, config, override, goal_condition, contact_condition,
+                    path)
 
 
 def require_finite(x, name: str) -> None:
@@ -251,7 +268,7 @@ def num_goal_candidates(config: AffordanceConfig) -> int:
 
 @partial(jax.jit, static_argnames=("config",))
 def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, goal_override=None,
-             goal_condition=None, contact_condition=None) -> Affordance:
+             goal_condition=None, contact_condition=None, path=None) -> Affordance:
     b = obs.rgb.shape[0]
     key_coarse, key_obs = jax.random.split(key)
     keys = jax.vmap(lambda i: jax.random.split(jax.random.fold_in(key_obs, i), 3))(jnp.arange(b))
@@ -273,6 +290,8 @@ def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, g
     if goal_override is not None:
         points, use = goal_override
         scene = scene.replace(goals=jnp.where(use[:, None, None], points, scene.goals))
+    if path is not None:
+        scene = scene.replace(path=path[0], path_valid=path[1])
     contact = pred.contact.best
     goal = pred.goal.best
     use_goal = config.ablation != "V1"

@@ -96,6 +96,24 @@ def contact_cost(traj: Array, contacts: Array, contact_valid: Array | None = Non
     return _min_sq_dist(traj[..., 0, :], contacts, contact_valid)
 
 
+def path_cost(traj: Array, path: Array, path_valid: Array | None = None) -> Array:
+    """J_path: sum over the H waypoints of ||tau_h - p_h||^2 (m^2) to a reference path ``p``: test-time
+    guidance toward a remembered interaction (§4.5), each waypoint pulled toward its counterpart as J_goal
+    pulls the end point toward a goal. Not one of the paper's costs; zero unless a scene carries a path.
+
+    Args:
+      traj: (..., H, 3).
+      path: (H, 3) the reference path, waypoint-aligned with ``traj`` (camera frame, metres).
+      path_valid: optional () bool: False gives cost 0 (a batch row without a reference path).
+    """
+    check_trajectories(traj)
+    if np.shape(path) != np.shape(traj)[-2:]:
+        raise ValueError(f"path must have shape {tuple(np.shape(traj)[-2:])} (H, 3) like the trajectories; got "
+                         f"{tuple(np.shape(path))}")
+    cost = jnp.sum((traj - path) ** 2, axis=(-2, -1))
+    return cost if path_valid is None else jnp.where(path_valid, cost, 0.0)
+
+
 def _displacements(traj: Array, stop_start_gradient: bool) -> Array:
     """tau_h - tau_1 for h = 2..H: (..., H-1, 3)."""
     start = traj[..., :1, :]
@@ -209,13 +227,15 @@ def normal_cost(traj: Array, normal: Array, *, stop_start_gradient: bool = True)
 
 @struct.dataclass
 class GuidanceWeights:
-    """lambda_g, lambda_c, lambda_n (eq. 8) and the contact term's weight. Leaves are traced: changing a
-    weight does not recompile a jitted sampler."""
+    """lambda_g, lambda_c, lambda_n (eq. 8), the contact term's weight and J_path's (which acts only where a
+    scene carries a reference path). Leaves are traced: changing a weight does not recompile a jitted
+    sampler."""
 
     goal: float = 100.0
     collide: float = 200.0
     normal: float = 200.0
     contact: float = 0.0
+    path: float = 100.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -246,6 +266,7 @@ class GuidanceScene:
       hand_points: (P, 3) hand-model points at the grasp pose.
       volume: guidance TSDF.
       collision_field: optional precomputed J_collide table (used with ``CostOptions(collision="field")``).
+      path: optional (H, 3) reference path for J_path; path_valid () bool switches it per observation.
     """
 
     goals: Array
@@ -256,6 +277,8 @@ class GuidanceScene:
     hand_points: Array
     volume: tsdf.TSDFVolume
     collision_field: CollisionField | None = None
+    path: Array | None = None
+    path_valid: Array | None = None
 
 
 def make_scene(
@@ -294,8 +317,8 @@ def total_cost(
 ) -> tuple[Array, dict[str, Array]]:
     """J (eq. 8) per trajectory and the unweighted per-term costs.
 
-    Returns: (total (...,), {"goal", "collide", "normal", "contact"} each (...,)). Ranking is
-    ``jnp.argsort(total)`` (lowest first).
+    Returns: (total (...,), {"goal", "collide", "normal", "contact"} each (...,), and "path" where the scene
+    carries a reference path). Ranking is ``jnp.argsort(total)`` (lowest first).
     """
     if options.collision == "field":
         if scene.collision_field is None:
@@ -316,6 +339,9 @@ def total_cost(
         weights.goal * terms["goal"] + weights.collide * terms["collide"] + weights.normal * terms["normal"]
         + weights.contact * terms["contact"]
     )
+    if scene.path is not None:
+        terms["path"] = path_cost(traj, scene.path, scene.path_valid)
+        total = total + weights.path * terms["path"]
     return total, terms
 
 
