@@ -61,6 +61,7 @@ from flax import struct
 from envs.executor import Affordance, ExecConfig
 from envs.protocol import ABLATION_TASKS
 from vidbot_jax.fine import FineConfig
+from vidbot_jax.guidance import GuidanceWeights
 
 MODES = ("goal", "explore")
 LEARNING_POLICIES = ("vidbot", "vrb")
@@ -81,7 +82,7 @@ class LearningConfig:
     change_min: float = 0.25  # exploration: 1 - IoU(final, initial part mask) of a valid interaction
     # "goal" (end points only) | "trajectory" (contact, approach, end of one entry) | "path" (and its whole path)
     buffer_guidance: str = "goal"
-    path_weight: float = 100.0  # J_path's weight in the path mode (as J_goal's; see guidance.path_cost)
+    path_weight: float = GuidanceWeights.path  # J_path's weight in the path mode (see guidance.path_cost)
     goal_jitter_m: float = 0.01  # std of the noise on buffer goal points
     # Std of the noise on a replayed contact point (trajectory and path guidance). 0: the remembered grasp
     # exactly; 5 mm of noise already loses the drawer handle in most replays (experiments/README.md).
