@@ -387,6 +387,52 @@ def load_state(path: Path, meta: dict) -> LearnerState:
     return LearnerState(**fields)
 
 
+_PER_EPISODE = ("success", "valid", "guided")  # (episodes, envs); the other arrays lead with the environment
+
+
+def merge_saved_runs(sources: list[str | Path], dest: str | Path) -> tuple[LearnerState, dict]:
+    """Joins runs of the same loop over disjoint seeds (``<source>/state.npz`` each, e.g. seeds 0-1 run one
+    day and 2-4 the next) into ``<dest>/state.npz``: the state of one run over all their seeds, in the sources'
+    order, which :func:`run_learning` resumes with those seeds. Every environment's draws depend only on its
+    own seed's keys, so the join equals the run over all seeds (up to the floating-point effects of a vmapped
+    batch's size). The sources must share policy, tasks, config and episodes run. -> (state, meta)."""
+    if not sources:
+        raise ValueError("merge_saved_runs: sources is empty; give the run directories to join")
+    metas, states = [], []
+    for src in sources:
+        path = Path(src) / "state.npz"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no saved learning state (expected a run's out_dir)")
+        with np.load(path) as z:
+            meta = json.loads(str(z["meta"]))
+        metas.append(meta)
+        states.append(load_state(path, meta))
+    first = metas[0]
+    for src, meta, state in zip(sources, metas, states, strict=True):
+        differs = [k for k in ("policy", "tasks", "config") if meta[k] != first[k]]
+        if differs:
+            raise ValueError(f"{src} is another loop than {sources[0]}: its {', '.join(differs)} differ "
+                             f"({[meta[k] for k in differs]} vs {[first[k] for k in differs]})")
+        if state.episode != states[0].episode:
+            raise ValueError(f"{src} has run {state.episode} episodes and {sources[0]} {states[0].episode}: "
+                             "finish (resume) the shorter run before joining them")
+    seeds = [s for meta in metas for s in meta["seeds"]]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"the sources' seeds overlap ({seeds}); each seed may come from one source only")
+    fields = {}
+    for f in dataclasses.fields(LearnerState):
+        if f.name == "episode":
+            fields[f.name] = states[0].episode
+        else:
+            axis = 1 if f.name in _PER_EPISODE else 0
+            fields[f.name] = np.concatenate([getattr(s, f.name) for s in states], axis=axis)
+    merged, meta = LearnerState(**fields), {**first, "seeds": seeds}
+    out = Path(dest) / "state.npz"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_state(out, merged, meta)
+    return merged, meta
+
+
 def run_learning(policy, tasks=ABLATION_TASKS, seeds=(0, 1, 2, 3, 4), cfg: LearningConfig = LearningConfig(),
                  out_dir: str | Path | None = None, max_episodes: int | None = None,
                  progress: bool = True) -> tuple[LearnerState, list[Environment]]:

@@ -8,6 +8,10 @@ command continues an interrupted run), and ``<out>/robot_learning.json`` (per-se
 zero-shot curves) and ``<out>/robot_learning.png`` ((a) goal-reaching success rate, (b) exploration's
 cumulative coincidental successes per environment; mean and one standard deviation over seeds; dashed: zero-shot).
 
+Runs over disjoint seeds (say seeds 0-1 one day, 2-4 the next, with the same flags) join into one report:
+
+    python experiments/robot_learning.py <the same flags> --merge-from OUT_A OUT_B --out-dir OUT_ALL
+
 Zero-shot is a paired control: the same loop with the buffer never used (``replace_prob = 0``, in
 ``<out>/control_<policy>/``), so every environment and episode draws with the same key as in the guided runs and
 the difference between the curves is what the buffer did. (The success of the unguided draws inside a guided
@@ -78,10 +82,29 @@ def plot(results: dict, path: Path) -> None:
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("episode")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # a mode not run leaves its panel empty
+            ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def merge_out_dirs(sources: list[Path], out: Path) -> list[int]:
+    """Joins the runs (``control_*``, ``goal_*``, ``explore_*``) found in every source out-dir into ``out``;
+    -> the joined seeds (all runs must have the same)."""
+    from envs.robot_learning import merge_saved_runs
+
+    names = sorted(set.intersection(*({p.parent.name for p in src.glob("*/state.npz")} for src in sources)))
+    if not names:
+        raise SystemExit(f"--merge-from: no run directory (<name>/state.npz) is in all of {[str(s) for s in sources]}")
+    seeds = None
+    for name in names:
+        _, meta = merge_saved_runs([src / name for src in sources], out / name)
+        if seeds is not None and meta["seeds"] != seeds:
+            raise SystemExit(f"--merge-from: {name} joins seeds {meta['seeds']}, the other runs {seeds}")
+        seeds = meta["seeds"]
+        print(f"joined {name}: seeds {seeds}")
+    return seeds
 
 
 def main(argv=None) -> dict:
@@ -108,10 +131,16 @@ def main(argv=None) -> dict:
                                                                    "(re-run to resume)")
     ap.add_argument("--no-control", action="store_true", help="skip the zero-shot control runs (replace_prob 0)")
     ap.add_argument("--out-dir", default="results/robot_learning")
+    ap.add_argument("--merge-from", nargs="+", default=None, metavar="DIR",
+                    help="first join these out-dirs' runs over disjoint seeds (each run directory present in "
+                         "all of them) into --out-dir; --seeds becomes their seeds, the other flags must match "
+                         "theirs; then summarise (and finish any episodes left) as usual")
     args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if args.merge_from:
+        seeds = merge_out_dirs([Path(d) for d in args.merge_from], out)
     results: dict = {}
     timing: dict = {}
 

@@ -62,6 +62,29 @@ def test_the_buffer_guides_later_episodes_and_a_run_resumes_exactly(tmp_path):
         rl.run_learning(_coin_policy, tasks="T06", seeds=(4,), cfg=CFG, out_dir=tmp_path, progress=False)
 
 
+def test_runs_over_disjoint_seeds_join_into_the_run_over_all_of_them(tmp_path):
+    both, _ = rl.run_learning(_coin_policy, tasks="T06,T11", seeds=(3, 4), cfg=CFG, progress=False)
+    for s in (3, 4):
+        rl.run_learning(_coin_policy, tasks="T06,T11", seeds=(s,), cfg=CFG, out_dir=tmp_path / f"s{s}",
+                        progress=False)
+    merged, meta = rl.merge_saved_runs([tmp_path / "s3", tmp_path / "s4"], tmp_path / "all")
+    assert meta["seeds"] == [3, 4] and merged.episode == CFG.episodes
+    for f in ("success", "valid", "guided", "total", "ends", "contacts", "approaches", "paths"):
+        np.testing.assert_array_equal(getattr(merged, f), getattr(both, f))
+    # the joined state is that run's saved state: resuming it with both seeds runs nothing more
+    resumed, _ = rl.run_learning(_coin_policy, tasks="T06,T11", seeds=(3, 4), cfg=CFG, out_dir=tmp_path / "all",
+                                 progress=False)
+    np.testing.assert_array_equal(resumed.success, both.success)
+    with pytest.raises(ValueError, match="overlap"):
+        rl.merge_saved_runs([tmp_path / "s3", tmp_path / "all"], tmp_path / "bad")
+    rl.run_learning(_coin_policy, tasks="T06,T11", seeds=(5,), cfg=CFG, out_dir=tmp_path / "s5", max_episodes=2,
+                    progress=False)
+    with pytest.raises(ValueError, match="episodes"):
+        rl.merge_saved_runs([tmp_path / "s3", tmp_path / "s5"], tmp_path / "bad")
+    with pytest.raises(FileNotFoundError, match="no saved learning state"):
+        rl.merge_saved_runs([tmp_path / "s3", tmp_path / "missing"], tmp_path / "bad")
+
+
 def test_buffer_remembers_the_contact_and_trajectory_guidance_replays_one_entry(drawer):
     """A valid interaction's contact, approach and end are remembered; a trajectory-guided VRB draw starts at that
     contact (within its jitter) with that approach and heads along that line, and takes one entry's end for every

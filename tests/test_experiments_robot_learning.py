@@ -27,3 +27,21 @@ def test_late_gain_is_measured_against_the_paired_control():
     assert s["final_coincidental_gain_over_zero_shot_mean"] == pytest.approx((1.8 - 0.8 + 1.0 - 0.4) / 2)
     bare = robot_learning.summarise(guided, 4)
     assert "late_gain_over_zero_shot_mean" not in bare and bare["late_success_rate_mean"] == pytest.approx(0.55)
+
+
+def test_runs_over_disjoint_seeds_are_joined_and_summarised(tmp_path):
+    import robot_learning
+
+    flags = ["--policies", "vrb", "--modes", "goal", "--tasks", "T06", "--episodes", "2", "--backend", "cpu",
+             "--no-control"]
+    for s in ("3", "4"):
+        robot_learning.main(flags + ["--seeds", s, "--out-dir", str(tmp_path / s)])
+    both = robot_learning.main(flags + ["--seeds", "3,4", "--out-dir", str(tmp_path / "both")])
+    joined = robot_learning.main(flags + ["--merge-from", str(tmp_path / "3"), str(tmp_path / "4"),
+                                          "--out-dir", str(tmp_path / "joined")])
+    assert joined["seeds"] == [3, 4]
+    for key in ("success_rate_per_seed", "coincidental_per_seed", "unguided_draw_success_per_seed"):
+        assert joined["results"]["goal"]["vrb"][key] == both["results"]["goal"]["vrb"][key]
+    with pytest.raises(ValueError, match="different run"):  # flags unlike the joined runs' are refused
+        robot_learning.main(flags + ["--replace-prob", "0.5", "--merge-from", str(tmp_path / "3"),
+                                          str(tmp_path / "4"), "--out-dir", str(tmp_path / "other")])
