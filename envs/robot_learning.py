@@ -45,7 +45,8 @@ Recorded per episode and environment: the task success (ground truth, never show
 validity signal and whether the buffer guided the draw. Environment j of seed s (instance seed s, evaluation
 view ``view``) draws with ``fold_in(fold_in(PRNGKey(s), episode), j)``, so a run is reproducible from its seeds
 and a seed's results do not depend on the other seeds run beside it. After every episode the state is saved to
-``<out_dir>/state.npz``; calling :func:`run_learning` again with the same arguments resumes from it.
+``<out_dir>/state.npz``; calling :func:`run_learning` again with the same arguments resumes from it, and
+:func:`merge_saved_runs` joins runs over disjoint seeds into the run over all of them.
 """
 
 from __future__ import annotations
