@@ -378,14 +378,20 @@ def save_state(path: Path, state: LearnerState, meta: dict) -> None:
     tmp.replace(path)
 
 
-def load_state(path: Path, meta: dict) -> LearnerState:
+def read_state(path: Path) -> tuple[LearnerState, dict]:
+    """A saved run's state and the meta (policy, tasks, seeds, config) it was saved with."""
     with np.load(path) as z:
-        saved = json.loads(str(z["meta"]))
-        if saved != meta:
-            raise ValueError(f"{path} belongs to a different run ({saved}); expected {meta}: use another out_dir")
+        meta = json.loads(str(z["meta"]))
         fields = {f.name: z[f.name] for f in dataclasses.fields(LearnerState)}
     fields["episode"] = int(fields["episode"])
-    return LearnerState(**fields)
+    return LearnerState(**fields), meta
+
+
+def load_state(path: Path, meta: dict) -> LearnerState:
+    state, saved = read_state(path)
+    if saved != meta:
+        raise ValueError(f"{path} belongs to a different run ({saved}); expected {meta}: use another out_dir")
+    return state
 
 
 _PER_EPISODE = ("success", "valid", "guided")  # (episodes, envs); the other arrays lead with the environment
@@ -404,10 +410,9 @@ def merge_saved_runs(sources: list[str | Path], dest: str | Path) -> tuple[Learn
         path = Path(src) / "state.npz"
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no saved learning state (expected a run's out_dir)")
-        with np.load(path) as z:
-            meta = json.loads(str(z["meta"]))
+        state, meta = read_state(path)
         metas.append(meta)
-        states.append(load_state(path, meta))
+        states.append(state)
     first = metas[0]
     for src, meta, state in zip(sources, metas, states, strict=True):
         differs = [k for k in ("policy", "tasks", "config") if meta[k] != first[k]]

@@ -1,5 +1,7 @@
 """The robot-learning loop (envs/robot_learning.py): image-only validity signals, the buffer, resume, seeds."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -81,6 +83,10 @@ def test_runs_over_disjoint_seeds_join_into_the_run_over_all_of_them(tmp_path):
                     progress=False)
     with pytest.raises(ValueError, match="episodes"):
         rl.merge_saved_runs([tmp_path / "s3", tmp_path / "s5"], tmp_path / "bad")
+    rl.run_learning(_coin_policy, tasks="T06,T11", seeds=(6,), cfg=dataclasses.replace(CFG, replace_prob=0.0),
+                    out_dir=tmp_path / "s6", progress=False)
+    with pytest.raises(ValueError, match="config differ"):
+        rl.merge_saved_runs([tmp_path / "s3", tmp_path / "s6"], tmp_path / "bad")
     with pytest.raises(FileNotFoundError, match="no saved learning state"):
         rl.merge_saved_runs([tmp_path / "s3", tmp_path / "missing"], tmp_path / "bad")
 

@@ -44,4 +44,4 @@ def test_runs_over_disjoint_seeds_are_joined_and_summarised(tmp_path):
         assert joined["results"]["goal"]["vrb"][key] == both["results"]["goal"]["vrb"][key]
     with pytest.raises(ValueError, match="different run"):  # flags unlike the joined runs' are refused
         robot_learning.main(flags + ["--replace-prob", "0.5", "--merge-from", str(tmp_path / "3"),
-                                          str(tmp_path / "4"), "--out-dir", str(tmp_path / "other")])
+                                     str(tmp_path / "4"), "--out-dir", str(tmp_path / "other")])
