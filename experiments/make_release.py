@@ -18,13 +18,20 @@ from vidbot_jax import pretrained
 from vidbot_jax.affordance import AffordanceConfig, AffordanceParams
 from vidbot_jax.train.coarse_cli import load_trained
 from vidbot_jax.train.fine_cli import load_trained_fine
+from vidbot_jax.train.loop import PARAMS_SELECT, run_params_dir
 
 
-def run_info(run: Path) -> dict:
+def run_info(run: Path, select: str = "best") -> dict:
     config = json.loads((run / "config.json").read_text())
     lines = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines() if ln]
-    return {"run": str(run), "train": config["train"], "data": config["data"], "num_samples": config["num_samples"],
-            "devices": config["devices"], "final": lines[-1] if lines else None}
+    info = {"run": str(run), "train": config["train"], "data": config["data"], "num_samples": config["num_samples"],
+            "devices": config["devices"], "final": lines[-1] if lines else None,
+            "params": run_params_dir(run, select).name}
+    best = run / "params_best.json"
+    if config.get("validation") is not None:
+        info["validation"] = {**config["validation"],
+                              "best": json.loads(best.read_text()) if best.is_file() else None}
+    return info
 
 
 def main(argv=None) -> dict:
@@ -42,6 +49,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--smooth-sigma", type=float, default=None,
                     help="the release's sampler smoothing (SamplerConfig.smooth_sigma, waypoints; default: the "
                          "base release's, else none)")
+    ap.add_argument("--select", default="best", choices=PARAMS_SELECT,
+                    help="which parameters of each run: best (the lowest validation loss, where the run held "
+                         "samples out; else the last) | last")
     args = ap.parse_args(argv)
     if args.contact is not None and args.contact_from_release is not None:
         ap.error("give at most one of --contact and --contact-from-release")
@@ -52,10 +62,10 @@ def main(argv=None) -> dict:
         run = getattr(args, name)
         if run is not None:
             if name == "fine":
-                cfg, params = load_trained_fine(run)
+                cfg, params = load_trained_fine(run, args.select)
             else:
-                cfg, params = load_trained(run, name)
-            return cfg, params, run_info(Path(run))
+                cfg, params = load_trained(run, name, args.select)
+            return cfg, params, run_info(Path(run), args.select)
         source = (args.contact_from_release if name == "contact" else None) or args.base_release
         if source is None:
             ap.error(f"no run for the {name} model: give --{name}, or --base-release to take it from a release")

@@ -26,6 +26,9 @@
 #       on new labels the two models that depend on the trajectory labels)
 #   INPAINT (cv2)   the hand-less observation frame: cv2 (cv2.inpaint) | clean (the hand-less render; README)
 #   X0_SKIP (1)   train the fine model with the preconditioned output (vidbot train fine --x0-skip; the release's)
+#   VAL_FRACTION (0.05) VAL_EVERY (500)   hold out every 20th clip and score goal/contact/fine on them every 500
+#       steps; the release packs each run's best-scoring parameters (params_best/; 0: no hold-out, the last EMA).
+#       The sixth session's fine model, trained without it, had 0.9 cm x0 error on its own clips, 9 cm on new ones
 #   SMALL=1   tiny models (a CPU dry run of the whole script)
 # The three trainings run concurrently on the one GPU (each takes a share of its memory: the goal predictor at
 # 256x448 needs about 0.65 GB of activations per sample, so its batch is 32).
@@ -55,6 +58,8 @@ DATA=${DATA:-$OUT_ROOT/dataset}
 MODELS=${MODELS:-goal contact fine}
 BASE_RELEASE=${BASE_RELEASE:-${INIT_FROM:-}}
 X0_SKIP=${X0_SKIP:-1}
+VAL_FRACTION=${VAL_FRACTION:-0.05}
+VAL_EVERY=${VAL_EVERY:-500}
 for m in $MODELS; do case $m in goal|contact|fine) ;; *) echo "MODELS: unknown model $m (goal contact fine)"; exit 2 ;; esac; done
 case " $MODELS " in *" goal "*" contact "*" fine "*) ;; *)
   if [ -z "$BASE_RELEASE" ]; then echo "MODELS=\"$MODELS\" needs BASE_RELEASE (or INIT_FROM) for the others"; exit 2; fi ;;
@@ -76,7 +81,8 @@ wants() { case " $MODELS " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
 train() {  # model steps batch memory-fraction out-dir budget hw
   XLA_PYTHON_CLIENT_MEM_FRACTION=$4 $VIDBOT train "$1" --out-dir "$5" --data "$DATA" --steps "$2" \
     --batch-size "$3" --seed "$SEED" --warmup-steps "$WARMUP" --log-every 50 --checkpoint-every 100000 \
-    --time-budget-s "$6" $(hw_flag "$7") $(init_flag "$1") $(skip_flag "$1") $SMALL_FLAG
+    --time-budget-s "$6" --val-fraction "$VAL_FRACTION" --val-every "$VAL_EVERY" $(hw_flag "$7") $(init_flag "$1") \
+    $(skip_flag "$1") $SMALL_FLAG
 }
 train_all() {  # out-root budget: the three trainings concurrently on the one GPU
   local main=() extra=()

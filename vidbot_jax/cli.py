@@ -190,6 +190,10 @@ def train(
     x0_skip: bool = typer.Option(False, help="fine: precondition the output (x0 = c_skip x_k + c_out F) so that "
                                              "x0 follows x_k at low noise and guidance acts (FineConfig."
                                              "skip_schedule_steps)."),
+    val_fraction: float = typer.Option(0.0, help="goal/contact/fine: hold out this share of the samples (every "
+                                                 "m-th, m = 1/fraction) and score the EMA parameters on them; "
+                                                 "params_best/ keeps the lowest validation loss."),
+    val_every: int = typer.Option(500, help="Steps between validation scores (with --val-fraction)."),
     coordinator: str = typer.Option(None, help="Multi-host: HOST:PORT of process 0 (jax.distributed)."),
     num_processes: int = typer.Option(None, help="Multi-host: number of processes (one per host)."),
     process_id: int = typer.Option(None, help="Multi-host: this process's index 0..N-1."),
@@ -220,12 +224,15 @@ def train(
             raise ValueError(f"--x0-skip applies to the fine model only; not to {model!r}")
         if init_from is not None and model in BASELINE_TRAINERS:
             raise ValueError(f"--init-from applies to goal, contact and fine (a release of ours); not to {model!r}")
+        if val_fraction and model in BASELINE_TRAINERS:
+            raise ValueError(f"--val-fraction applies to goal, contact and fine; not to {model!r}")
+        held = dict(val_fraction=val_fraction, val_every=val_every)
         if model == "fine":
             from vidbot_jax.train.fine_cli import train_fine_main
 
             if data is None:
                 raise ValueError("the fine model trains on a dataset folder: give --data")
-            summary = train_fine_main(**common, init_from=init_from, x0_skip=x0_skip)
+            summary = train_fine_main(**common, init_from=init_from, x0_skip=x0_skip, **held)
         elif model in BASELINE_TRAINERS:
             import importlib
 
@@ -244,7 +251,7 @@ def train(
 
             summary = train_coarse_main(model, synthetic=synthetic, image_hw=parse_hw(image_hw, "image_hw"),
                                         resize_hw=parse_hw(resize_hw, "resize_hw") if resize_hw else None,
-                                        init_from=init_from, **common)
+                                        init_from=init_from, **common, **held)
     except (ValueError, FileNotFoundError) as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e

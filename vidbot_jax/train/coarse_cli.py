@@ -23,7 +23,7 @@ import numpy as np
 from vidbot_jax import coarse
 from vidbot_jax.train import batches, checkpoint
 from vidbot_jax.train.coarse_step import CoarseTask
-from vidbot_jax.train.loop import fit, jsonable, train_config
+from vidbot_jax.train.loop import fit, jsonable, run_params_dir, split_samples, train_config
 from vidbot_jax.train.optim import OptimConfig
 from vidbot_jax.train.warm_start import release_params
 
@@ -46,14 +46,16 @@ def model_config_from_dict(kind: str, d: dict) -> coarse.GoalConfig | coarse.Con
     return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names})
 
 
-def load_trained(run_dir: str | Path, kind: str):
-    """-> (model config, EMA parameters) of a finished ``train_coarse_main`` run folder."""
+def load_trained(run_dir: str | Path, kind: str, select: str = "best"):
+    """-> (model config, EMA parameters) of a finished ``train_coarse_main`` run folder; ``select`` (see
+    :func:`vidbot_jax.train.loop.run_params_dir`): "best" = the lowest validation loss where the run held
+    samples out, else the last; "last" = the last."""
     run = Path(run_dir)
     config = json.loads((run / "config.json").read_text())
     if config["task"]["kind"] != kind:
         raise ValueError(f"{run} trained a {config['task']['kind']} predictor, not {kind}")
     cfg = model_config_from_dict(kind, config["task"][kind])
-    return cfg, checkpoint.load_params(run / "params_ema")
+    return cfg, checkpoint.load_params(run_params_dir(run, select))
 
 
 def resize_samples(arrays: dict[str, np.ndarray], height: int, width: int) -> dict[str, np.ndarray]:
@@ -125,6 +127,8 @@ def train_coarse_main(
     size: str = "default",
     init_from: str | Path | None = None,
     resize_hw: tuple[int, int] | None = None,
+    val_fraction: float = 0.0,
+    val_every: int = 500,
 ) -> dict[str, Any]:
     """Trains the ``kind`` ("goal" | "contact") predictor; returns a summary (final metrics, paths, timings).
 
@@ -134,19 +138,24 @@ def train_coarse_main(
     ``data``: an ``.npz`` of samples (``batches`` layout) or a folder built by ``vidbot build-dataset``.
     ``init_from``: a release folder (``pretrained.save_release``) whose ``kind`` parameters start a fresh run
     (fine-tuning the shipped checkpoint on new data); the optimiser and the schedule start afresh.
+    ``val_fraction``: hold out this share of the samples (``loop.holdout_split``) and score the EMA parameters
+    on them every ``val_every`` steps; ``params_best/`` keeps the best (``vidbot_jax.train.loop``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ds, data_meta = load_dataset(data, synthetic, seed, image_hw, text_encoder, resize_hw)
     task = make_task(kind, ds.image_hw, small, size)
+    ds, val, split = split_samples(ds, val_fraction)
     cfg = train_config(steps=steps, batch_size=batch_size, seed=seed, learning_rate=learning_rate,
                        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
     config = {"task": jsonable(task), "train": jsonable(cfg), "data": data_meta, "num_samples": len(ds),
               "devices": [str(d) for d in jax.devices()]}
+    if val is not None:
+        config["validation"] = split
     init = release_params(init_from, kind) if init_from is not None else None
     config["init_from"] = None if init_from is None else str(init_from)
     result = fit(task, ds, cfg, out, config, resume=resume, stop_after=stop_after, time_budget_s=time_budget_s,
-                 progress=progress, init_params=init)
+                 progress=progress, init_params=init, val=val, val_every=val_every)
     state = result.pop("state")
     return {
         "kind": kind,

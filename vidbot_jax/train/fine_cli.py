@@ -24,7 +24,7 @@ import numpy as np
 from vidbot_jax import coarse, fine, tsdf
 from vidbot_jax.train.batches import ArraySamples
 from vidbot_jax.train.fine_step import FineBatch, FineTask
-from vidbot_jax.train.loop import fit, jsonable, train_config
+from vidbot_jax.train.loop import fit, jsonable, run_params_dir, split_samples, train_config
 from vidbot_jax.train.optim import OptimConfig
 from vidbot_jax.train.warm_start import release_params
 
@@ -123,30 +123,38 @@ def train_fine_main(
     size: str = "default",
     init_from: str | Path | None = None,
     x0_skip: bool = False,
+    val_fraction: float = 0.0,
+    val_every: int = 500,
 ) -> dict[str, Any]:
     """Trains the fine model on the dataset folder ``data``; returns a summary (as the coarse runs).
     ``init_from``: a release folder whose fine-model parameters start a fresh run (warm start). ``x0_skip``:
-    the preconditioned output (``FineConfig.skip_schedule_steps = num_steps``)."""
+    the preconditioned output (``FineConfig.skip_schedule_steps = num_steps``). ``val_fraction`` /
+    ``val_every``: held-out clips scored every ``val_every`` steps, ``params_best/`` the best
+    (``vidbot_jax.train.loop``)."""
     model_cfg = (small_fine_config() if small else compact_fine_config() if size == "compact"
                  else fine.FineConfig())
     if x0_skip:
         model_cfg = dataclasses.replace(model_cfg, skip_schedule_steps=num_steps)
     task = FineTask(model=model_cfg, num_steps=num_steps)
     ds = fine_samples_from_dataset(data, model_cfg, text_encoder)
+    ds, val, split = split_samples(ds, val_fraction)
     cfg = train_config(steps=steps, batch_size=batch_size, seed=seed, learning_rate=learning_rate,
                        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)
     config = {"task": jsonable(task), "train": jsonable(cfg), "data": {"data": str(data), "format": "dataset"},
               "num_samples": len(ds), "devices": [str(d) for d in jax.devices()]}
+    if val is not None:
+        config["validation"] = split
     init = release_params(init_from, "fine", model_cfg) if init_from is not None else None
     config["init_from"] = None if init_from is None else str(init_from)
     result = fit(task, ds, cfg, Path(out_dir), config, resume=resume, stop_after=stop_after,
-                 time_budget_s=time_budget_s, progress=progress, init_params=init)
+                 time_budget_s=time_budget_s, progress=progress, init_params=init, val=val, val_every=val_every)
     state = result.pop("state")
     return {"kind": "fine", "param_count": coarse.param_count(state.params), **result}
 
 
-def load_trained_fine(run_dir: str | Path) -> tuple[fine.FineConfig, dict]:
-    """-> (model config, EMA parameters) of a finished :func:`train_fine_main` run folder."""
+def load_trained_fine(run_dir: str | Path, select: str = "best") -> tuple[fine.FineConfig, dict]:
+    """-> (model config, EMA parameters) of a finished :func:`train_fine_main` run folder; ``select`` as
+    :func:`vidbot_jax.train.loop.run_params_dir`."""
     import json
 
     from vidbot_jax.train import checkpoint
@@ -158,4 +166,4 @@ def load_trained_fine(run_dir: str | Path) -> tuple[fine.FineConfig, dict]:
     d = config["task"]["model"]
     names = {f for f in fine.FineConfig.__dataclass_fields__}
     cfg = fine.FineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names})
-    return cfg, checkpoint.load_params(run / "params_ema")
+    return cfg, checkpoint.load_params(run_params_dir(run, select))
