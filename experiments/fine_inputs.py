@@ -10,14 +10,16 @@ against each clip's label with the observation frame built three ways:
 - ``test_like``: the hand-less render and its depth (``--inpaint clean``; what the benchmark's scenes look like).
 
 The label, the contact and goal conditions and the object's box are the same in all three. The error of a clip
-is the mean over noise levels k spread evenly over 0..K-1, with fixed noise and no condition dropped
-(:meth:`~vidbot_jax.train.fine_step.FineTask.loss` with ``rng=None``), so every variant and every checkpoint
-sees the same draws. Clips of the build seed a release trained on measure its training error; other seeds, its
-error on clips it never saw.
+is taken at noise levels k spread evenly over 0..K-1, with fixed noise and no condition dropped (the
+evaluation mode of :meth:`~vidbot_jax.train.fine_step.FineTask.loss`), so every variant and every checkpoint
+sees the same draws; it is reported as the mean over levels and per band of k (at high k the input carries
+little of the label, and a model can only be close to a clip's own label by having memorised it). Clips of
+the build seed a release trained on measure its training error; other seeds, its error on clips it never saw.
 
     python experiments/fine_inputs.py --seed 5 --clips 24 [--checkpoint DIR] [--fine-run RUN ...] [--out f.json]
 
-Prints JSON: per checkpoint and variant, the median / mean x0 error (cm) over clips, and per clip.
+Prints JSON: per checkpoint and variant, the median over clips of the x0 error (cm; mean over levels and per
+band of k) and the mean over clips and levels; ``--out`` also writes the per-clip, per-level errors.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 CM_PER_M = 100.0
 VARIANTS = ("train_like", "clean_depth", "test_like")
 LEVELS = 20  # noise levels per clip (k = 0, 5, ..., 95 for K = 100)
+BANDS = ((0, 10), (10, 50), (50, 100))  # reported bands of k: low noise (x_k nearly gives x0) to nearly pure noise
 
 
 def clip_inputs(index: int, cfg) -> dict | None:
@@ -83,7 +86,8 @@ def load_models(checkpoint: str | None, fine_runs: list[str]) -> dict[str, tuple
 
 
 def x0_error_fn(model_cfg, num_steps: int = 100):
-    """jit: (params, one sample's FineBatch fields) -> mean x0 error (m) over LEVELS noise levels."""
+    """jit: (params, a one-sample FineBatch) -> x0 error (m, mean over waypoints) at each of LEVELS noise levels
+    k = l K // LEVELS (fixed noise: the evaluation mode of ``FineTask.loss``)."""
     import jax
     import jax.numpy as jnp
 
@@ -94,7 +98,8 @@ def x0_error_fn(model_cfg, num_steps: int = 100):
     @jax.jit
     def err(params, batch: FineBatch):
         tiled = jax.tree.map(lambda a: jnp.repeat(a, LEVELS, axis=0), batch)
-        return task.loss(params, tiled, None)[1]["x0_error_m"]
+        sq, radius = task.squared_errors(params, tiled, None)
+        return jnp.mean(jnp.sqrt(sq), axis=-1) * radius
 
     return err
 
@@ -143,16 +148,20 @@ def main(argv=None) -> dict:
                                                       resolution=mc.tsdf_resolution, crop=mc.object_crop)
                 batch = FineBatch(traj=traj, tsdf_values=vals, tsdf_origin=origin, tsdf_voxel_size=voxel,
                                   object_crop=crop, text_emb=text, goal=traj[:, -1], contact=traj[:, 0])
-                errs[v] = CM_PER_M * float(fns[name](params, batch))
+                errs[v] = (CM_PER_M * np.asarray(fns[name](params, batch), np.float64)).tolist()
             row["x0_error_cm"][name] = errs
         rows.append(row)
     if not rows:
         raise RuntimeError(f"no clip of seed {args.seed} passed the extraction")
     summary = {}
+    levels = np.arange(LEVELS) * 100 // LEVELS
     for name in models:
-        summary[name] = {v: {"median": float(np.median([r["x0_error_cm"][name][v] for r in rows])),
-                             "mean": float(np.mean([r["x0_error_cm"][name][v] for r in rows]))}
-                         for v in VARIANTS}
+        summary[name] = {}
+        for v in VARIANTS:
+            e = np.asarray([r["x0_error_cm"][name][v] for r in rows])  # (clips, LEVELS)
+            summary[name][v] = {"median": float(np.median(e.mean(1))), "mean": float(e.mean()),
+                                **{f"median_k{a}-{b - 1}": float(np.median(e[:, (levels >= a) & (levels < b)].mean(1)))
+                                   for a, b in BANDS}}
     result = {"seed": args.seed, "clips": len(rows), "levels": LEVELS, "build": dataclasses.asdict(bcfg),
               "x0_error_cm": summary, "per_clip": rows, "device": str(jax.devices()[0])}
     text = json.dumps(result, indent=1, default=str)

@@ -71,6 +71,14 @@ class FineTask:
         With ``rng=None`` (evaluation) k is spread evenly over the steps, noise is drawn from a fixed key and no
         condition is dropped.
         """
+        err, radius = self.squared_errors(params, batch, rng)
+        loss = jnp.mean(err)
+        metres = jnp.sqrt(err) * radius[:, None]
+        return loss, {"loss": loss, "x0_error_m": jnp.mean(metres)}
+
+    def squared_errors(self, params: dict, batch: FineBatch, rng: Array | None) -> tuple[Array, Array]:
+        """-> (per-waypoint squared x0 errors (B, H) in the normalised cube, the cubes' radii (B,) in metres):
+        what :meth:`loss` averages (row b at noise level k = b K // B with ``rng=None``)."""
         schedule = diffusion.cosine_schedule(self.num_steps)
         b = batch.traj.shape[0]
         goal = batch.goal
@@ -95,10 +103,7 @@ class FineTask:
             params, x_k, k, batch.tsdf_values, batch.tsdf_origin, batch.tsdf_voxel_size, batch.object_crop,
             batch.text_emb, goal, batch.contact, nz.centre, nz.radius, drop,
         )
-        err = jnp.sum((pred - x0) ** 2, axis=-1)  # (B, H)
-        loss = jnp.mean(err)
-        metres = jnp.sqrt(err) * nz.radius[:, None]
-        return loss, {"loss": loss, "x0_error_m": jnp.mean(metres)}
+        return jnp.sum((pred - x0) ** 2, axis=-1), nz.radius
 
 
 def make_batch(traj, depth, K, object_crop, text_emb, goal, contact, resolution: int = 32) -> FineBatch:
