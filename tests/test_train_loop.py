@@ -52,7 +52,7 @@ def test_validation_keeps_the_best_parameters_and_a_resumed_run_keeps_the_same(t
     a = coarse_cli.train_coarse_main("goal", out_dir=tmp_path / "a", stop_after=8, **KW)
     log = [json.loads(ln) for ln in (tmp_path / "a" / "log.jsonl").read_text().splitlines()]
     scored = [r for r in log if "val_loss" in r]
-    assert [r["step"] for r in scored] == [2, 4, 6, 8]
+    assert [r["step"] for r in scored] == [0, 2, 4, 6, 8]  # the starting parameters are scored too
     assert all(np.isfinite(r["val_loss"]) for r in scored)
     best = json.loads((tmp_path / "a" / "params_best.json").read_text())
     i = int(np.argmin([r["val_loss"] for r in scored]))

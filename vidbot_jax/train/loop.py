@@ -1,16 +1,18 @@
 """The training loop shared by ``vidbot train goal|contact|fine``: resumable, logged, checkpointed.
 
 Writes under ``out_dir``: ``checkpoints/<step>/`` (Orbax, the full TrainState: resumable), ``log.jsonl`` (one
-JSON line of metrics per ``log_every`` steps), ``losses.png`` and ``params_ema/`` (the EMA parameters only:
-what ships). Re-running the same command resumes from the latest checkpoint (same step, optimiser state, EMA,
+JSON line of metrics per ``log_every`` steps), ``losses.png`` and ``params_ema/`` (the last EMA parameters
+only). Re-running the same command resumes from the latest checkpoint (same step, optimiser state, EMA,
 data position and PRNG stream), so an interrupted run ends with the parameters an uninterrupted one would have had.
 
 With held-out samples (``fit(..., val=, val_every=)``; the CLIs' ``--val-fraction``, split by
-:func:`holdout_split`), the EMA parameters are scored every ``val_every`` steps by the task's deterministic loss
-(``task.loss(params, batch, None)``: fixed noise levels and draws), the scores go into ``log.jsonl`` as
-``val_<metric>``, and ``params_best/`` holds the EMA parameters of the lowest validation loss (``params_best.json``:
-its step and scores). A model that memorises its clips shows it there: the shipped fine model's x0 error was
-0.9 cm on its own training clips and 9 cm on new ones (``experiments/fine_inputs.py``).
+:func:`holdout_split`), the EMA parameters are scored by the task's deterministic loss (``task.loss(params,
+batch, None)``: fixed noise levels and draws) at step 0 (the starting parameters: what a fine-tuning must beat)
+and every ``val_every`` steps; the scores go into ``log.jsonl`` as ``val_<metric>``, and ``params_best/`` holds
+the EMA parameters of the lowest validation loss (``params_best.json``: its step and scores), which is what
+loads and ships by default (:func:`run_params_dir`). A model that memorises its clips shows it there: the
+sixth session's fine model had 0.9 cm x0 error on its own training clips and 9 cm on new ones
+(``experiments/fine_inputs.py``).
 """
 
 from __future__ import annotations
@@ -215,6 +217,19 @@ def fit(task, ds: Samples, cfg: TrainConfig, out: Path, config: dict[str, Any], 
         shutil.rmtree(out / "params_best", ignore_errors=True)
     if val is not None:
         eval_fn = jax.jit(lambda p, b: _eval_metrics(task, p, b))
+
+        def keep_if_best(step: int, scores: dict[str, float]) -> None:
+            nonlocal best
+            if best is None or scores["val_loss"] < best["val_loss"]:
+                best = {"step": step, **scores}
+                checkpoint.save_params(out / "params_best", jax.device_get(state.ema_params))
+                best_path.write_text(json.dumps(best))
+
+        if start == 0:  # the starting parameters' score (a warm start's: what fine-tuning must beat)
+            scores = validate(eval_fn, state.ema_params, val, cfg.batch_size, mesh)
+            keep_if_best(0, scores)
+            with log_path.open("a") as f:
+                f.write(json.dumps({**scores, "step": 0, "time_s": 0.0}) + "\n")
     end = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
     t0 = time.perf_counter()
     t_last, n_last = t0, start
@@ -233,11 +248,9 @@ def fit(task, ds: Samples, cfg: TrainConfig, out: Path, config: dict[str, Any], 
         if done % cfg.log_every == 0 or done == end or over or scored:
             m = metrics_to_host(metrics) if done % cfg.log_every == 0 or done == end or over else {}
             if scored:
-                m.update(validate(eval_fn, state.ema_params, val, cfg.batch_size, mesh))
-                if best is None or m["val_loss"] < best["val_loss"]:
-                    best = {"step": done, **{k: v for k, v in m.items() if k.startswith("val_")}}
-                    checkpoint.save_params(out / "params_best", jax.device_get(state.ema_params))
-                    best_path.write_text(json.dumps(best))
+                scores = validate(eval_fn, state.ema_params, val, cfg.batch_size, mesh)
+                keep_if_best(done, scores)
+                m.update(scores)
             now = time.perf_counter()
             m.update(step=done, time_s=now - t0, steps_per_s=(done - n_last) / max(now - t_last, 1e-9))
             t_last, n_last = now, done
