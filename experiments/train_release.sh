@@ -28,7 +28,7 @@
 #   X0_SKIP (1)   train the fine model with the preconditioned output (vidbot train fine --x0-skip; the release's)
 #   VAL_FRACTION (0.05) VAL_EVERY (500)   hold out every 20th clip and score goal/contact/fine on them every 500
 #       steps; the release packs each run's best-scoring parameters (params_best/; 0: no hold-out, the last EMA).
-#       The sixth session's fine model, trained without it, had 0.9 cm x0 error on its own clips, 9 cm on new ones
+#       The sixth session's fine model, trained without it, had 0.9 cm x0 error on its own clips, 6.9 cm on new ones
 #   SMALL=1   tiny models (a CPU dry run of the whole script)
 # The three trainings run concurrently on the one GPU (each takes a share of its memory: the goal predictor at
 # 256x448 needs about 0.65 GB of activations per sample, so its batch is 32).

@@ -11,7 +11,7 @@ batch, None)``: fixed noise levels and draws) at step 0 (the starting parameters
 and every ``val_every`` steps; the scores go into ``log.jsonl`` as ``val_<metric>``, and ``params_best/`` holds
 the EMA parameters of the lowest validation loss (``params_best.json``: its step and scores), which is what
 loads and ships by default (:func:`run_params_dir`). A model that memorises its clips shows it there: the
-sixth session's fine model had 0.9 cm x0 error on its own training clips and 9 cm on new ones
+sixth session's fine model had 0.9 cm x0 error on its own training clips and 6.9 cm on new ones
 (``experiments/fine_inputs.py``).
 """
 
