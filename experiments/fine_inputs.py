@@ -47,17 +47,13 @@ def clip_inputs(index: int, cfg) -> dict | None:
     in the label's metric scale (divided by the clip's eq. 2 scale of frame 0, as the builder stores them).
     """
     from vidbot_jax.data import build
-    from vidbot_jax.extraction import noise, pipeline
+    from vidbot_jax.extraction import noise
 
-    prep = build.prepare_clip(index, cfg)
-    if prep["status"] != "prepared":
-        return None
-    ecfg = build._extraction_config(cfg)
-    out = pipeline.optimize(build.unpack_inputs(prep), ecfg.scale, ecfg.refine)
-    done = build.finalize_clip(prep, out, cfg)
+    done = build.process_clip(index, cfg)
     if done["status"] != "ok":
         return None
-    sample, ds0 = done["sample"], done["meta"]["extraction"]["ds0"]
+    sample, meta = done["sample"], done["meta"]
+    ds0 = meta["extraction"]["ds0"]
     # the same clip and stand-ins again (both are seeded), for the inputs the builder does not keep
     seed_clip, seed_st, _ = build.clip_seeds(cfg.seed, index)
     clip = build._resolve(cfg.source)(index, seed_clip, dict(cfg.source_options))
@@ -67,7 +63,7 @@ def clip_inputs(index: int, cfg) -> dict | None:
     if not np.allclose(finite(st.depth0_inpainted), sample["depth"].astype(np.float32), atol=2e-3, rtol=2e-3):
         raise RuntimeError(f"clip {index}: regenerated stand-ins differ from the builder's (not deterministic?)")
     return {"trajectory": sample["trajectory"], "K": sample["K"], "object_box": sample["object_box"],
-            "instruction": prep["instruction"], "task": prep["task"],
+            "instruction": meta["instruction"], "task": meta["task"],
             "variants": {"train_like": (st.rgb0_inpainted, finite(st.depth[0])),
                          "clean_depth": (st.rgb0_inpainted, finite(st.depth0_inpainted)),
                          "test_like": (np.asarray(clip.rgb0_clean, np.uint8), finite(st.depth0_inpainted))}}
@@ -141,14 +137,18 @@ def main(argv=None) -> dict:
         text = np.asarray(encode([c["instruction"]]), np.float32)
         traj = np.asarray(c["trajectory"], np.float32)[None]
         row = {"clip": i, "task": c["task"], "x0_error_cm": {}}
+        batches: dict[tuple, FineBatch] = {}  # per variant and input size (models of one config share them)
         for name, (mc, params) in models.items():
             errs = {}
             for v, (rgb, depth) in c["variants"].items():
-                vals, origin, voxel, crop = _features(depth[None], c["K"][None], rgb[None], c["object_box"][None],
-                                                      resolution=mc.tsdf_resolution, crop=mc.object_crop)
-                batch = FineBatch(traj=traj, tsdf_values=vals, tsdf_origin=origin, tsdf_voxel_size=voxel,
-                                  object_crop=crop, text_emb=text, goal=traj[:, -1], contact=traj[:, 0])
-                errs[v] = (CM_PER_M * np.asarray(fns[name](params, batch), np.float64)).tolist()
+                key = (v, mc.tsdf_resolution, mc.object_crop)
+                if key not in batches:
+                    vals, origin, voxel, crop = _features(depth[None], c["K"][None], rgb[None],
+                                                          c["object_box"][None], resolution=mc.tsdf_resolution,
+                                                          crop=mc.object_crop)
+                    batches[key] = FineBatch(traj=traj, tsdf_values=vals, tsdf_origin=origin, tsdf_voxel_size=voxel,
+                                             object_crop=crop, text_emb=text, goal=traj[:, -1], contact=traj[:, 0])
+                errs[v] = (CM_PER_M * np.asarray(fns[name](params, batches[key]), np.float64)).tolist()
             row["x0_error_cm"][name] = errs
         rows.append(row)
     if not rows:

@@ -245,8 +245,9 @@ def fit(task, ds: Samples, cfg: TrainConfig, out: Path, config: dict[str, Any], 
         over = time_budget_s is not None and time.perf_counter() - t0 > time_budget_s
         # not at a stop_after stop (a simulated kill): a resumed run then scores what an uninterrupted one does
         scored = val is not None and (done % val_every == 0 or done == cfg.steps or over)
-        if done % cfg.log_every == 0 or done == end or over or scored:
-            m = metrics_to_host(metrics) if done % cfg.log_every == 0 or done == end or over else {}
+        logged = done % cfg.log_every == 0 or done == end or over
+        if logged or scored:
+            m = metrics_to_host(metrics) if logged else {}
             if scored:
                 scores = validate(eval_fn, state.ema_params, val, cfg.batch_size, mesh)
                 keep_if_best(done, scores)
