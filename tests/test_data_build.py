@@ -50,7 +50,14 @@ def test_killed_build_resumes_without_duplicates(tmp_path):
     cfg = build.BuildConfig(num_clips=6, source="analytic", source_options=OPTS, shard_size=2,
                             pycolmap_fraction=0.0, refine_iterations=10)
     code = (f"import sys; sys.path.insert(0, {ROOT!r})\n"
-            "from vidbot_jax.data import build\n"
+            "import time\n"
+            "from vidbot_jax.data import build, format as fmt\n"
+            # the kill must land between shards: a fast machine finished all three within one poll
+            "write = fmt.write_shard\n"
+            "def write_then_wait(out_dir, j, *a, **k):\n"
+            "    write(out_dir, j, *a, **k)\n"
+            "    time.sleep(600)\n"
+            "fmt.write_shard = write_then_wait\n"
             f"cfg = build.BuildConfig(**{cfg.to_json()!r})\n"
             f"build.build_dataset({out!r}, cfg, workers=1, progress=False)\n")
     env = dict(os.environ, JAX_PLATFORMS="cpu")
@@ -64,7 +71,7 @@ def test_killed_build_resumes_without_duplicates(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     done_before = set(fmt.completed_shards(out))
-    assert len(done_before) < 3
+    assert done_before == {0}
     # the report a killed build never wrote, rebuilt from its committed shards
     rep = build.write_report_for(out)
     assert rep["shards"] == len(done_before) and not rep["complete"] and rep["processed_clips"] == 2 * len(done_before)
