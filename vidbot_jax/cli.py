@@ -194,6 +194,9 @@ def train(
                                                  "m-th, m = 1/fraction) and score the EMA parameters on them; "
                                                  "params_best/ keeps the lowest validation loss."),
     val_every: int = typer.Option(500, help="Steps between validation scores (with --val-fraction)."),
+    mirror: float = typer.Option(None, help="goal/contact/fine: share of the training samples mirrored left-right "
+                                            "(image columns, principal point and camera-frame x; default 0.5, 0 "
+                                            "turns it off)."),
     coordinator: str = typer.Option(None, help="Multi-host: HOST:PORT of process 0 (jax.distributed)."),
     num_processes: int = typer.Option(None, help="Multi-host: number of processes (one per host)."),
     process_id: int = typer.Option(None, help="Multi-host: this process's index 0..N-1."),
@@ -226,7 +229,11 @@ def train(
             raise ValueError(f"--init-from applies to goal, contact and fine (a release of ours); not to {model!r}")
         if val_fraction and model in BASELINE_TRAINERS:
             raise ValueError(f"--val-fraction applies to goal, contact and fine; not to {model!r}")
+        if mirror is not None and model in BASELINE_TRAINERS:
+            raise ValueError(f"--mirror applies to goal, contact and fine; not to {model!r}")
         held = dict(val_fraction=val_fraction, val_every=val_every)
+        if mirror is not None:
+            held["mirror_probability"] = mirror
         if model == "fine":
             from vidbot_jax.train.fine_cli import train_fine_main
 

@@ -28,15 +28,18 @@ from vidbot_jax.train.optim import OptimConfig
 from vidbot_jax.train.warm_start import release_params
 
 
-def make_task(kind: str, image_hw: tuple[int, int], small: bool = False, size: str = "default") -> CoarseTask:
+def make_task(kind: str, image_hw: tuple[int, int], small: bool = False, size: str = "default",
+              mirror_probability: float = CoarseTask.mirror_probability) -> CoarseTask:
     """The task for a dataset of (H, W) images: default configs at that size (``size="compact"``: the CPU-scale
     ones; ``small``: tiny ones for tests)."""
     h, w = image_hw
     if size == "compact":
-        return CoarseTask(kind, coarse.compact_goal_config(h, w), coarse.compact_contact_config())
-    if small:
-        return CoarseTask(kind, coarse.tiny_goal_config(h, w), coarse.tiny_contact_config())
-    return CoarseTask(kind, coarse.GoalConfig(height=h, width=w), coarse.ContactConfig())
+        goal, contact = coarse.compact_goal_config(h, w), coarse.compact_contact_config()
+    elif small:
+        goal, contact = coarse.tiny_goal_config(h, w), coarse.tiny_contact_config()
+    else:
+        goal, contact = coarse.GoalConfig(height=h, width=w), coarse.ContactConfig()
+    return CoarseTask(kind, goal, contact, mirror_probability=mirror_probability)
 
 
 def model_config_from_dict(kind: str, d: dict) -> coarse.GoalConfig | coarse.ContactConfig:
@@ -129,6 +132,7 @@ def train_coarse_main(
     resize_hw: tuple[int, int] | None = None,
     val_fraction: float = 0.0,
     val_every: int = 500,
+    mirror_probability: float = CoarseTask.mirror_probability,
 ) -> dict[str, Any]:
     """Trains the ``kind`` ("goal" | "contact") predictor; returns a summary (final metrics, paths, timings).
 
@@ -140,11 +144,12 @@ def train_coarse_main(
     (fine-tuning the shipped checkpoint on new data); the optimiser and the schedule start afresh.
     ``val_fraction``: hold out this share of the samples (``loop.holdout_split``) and score the EMA parameters
     on them every ``val_every`` steps; ``params_best/`` keeps the best (``vidbot_jax.train.loop``).
+    ``mirror_probability``: share of the training samples mirrored left-right (``vidbot_jax.train.augment``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ds, data_meta = load_dataset(data, synthetic, seed, image_hw, text_encoder, resize_hw)
-    task = make_task(kind, ds.image_hw, small, size)
+    task = make_task(kind, ds.image_hw, small, size, mirror_probability)
     ds, val, split = split_samples(ds, val_fraction)
     cfg = train_config(steps=steps, batch_size=batch_size, seed=seed, learning_rate=learning_rate,
                        warmup_steps=warmup_steps, log_every=log_every, checkpoint_every=checkpoint_every)

@@ -22,7 +22,7 @@ import optax
 
 from vidbot_jax import coarse
 from vidbot_jax.coarse import ContactConfig, GoalConfig, ReadoutConfig
-from vidbot_jax.train import coarse_losses, ema, sharding
+from vidbot_jax.train import augment, coarse_losses, ema, sharding
 from vidbot_jax.train.batches import CoarseBatch
 from vidbot_jax.train.coarse_losses import CoarseLossConfig
 from vidbot_jax.train.optim import OptimConfig, make_optimizer
@@ -35,17 +35,23 @@ MODEL_KINDS = ("goal", "contact")
 
 @dataclasses.dataclass(frozen=True)
 class CoarseTask:
-    """Which predictor to train, with its configs (hashable: a static argument)."""
+    """Which predictor to train, with its configs (hashable: a static argument).
+
+    ``mirror_probability``: share of the training samples mirrored left-right (``train.augment``; not in the
+    evaluation loss, ``rng=None``).
+    """
 
     kind: str
     goal: GoalConfig = GoalConfig()
     contact: ContactConfig = ContactConfig()
     loss_cfg: CoarseLossConfig = CoarseLossConfig()
     readout: ReadoutConfig = ReadoutConfig()
+    mirror_probability: float = 0.5
 
     def __post_init__(self) -> None:
         if self.kind not in MODEL_KINDS:
             raise ValueError(f"kind must be one of {MODEL_KINDS}; got {self.kind!r}")
+        augment.check_probability(self.mirror_probability)
 
     @property
     def model_config(self) -> GoalConfig | ContactConfig:
@@ -55,6 +61,8 @@ class CoarseTask:
         return coarse.init_goal(self.goal, key) if self.kind == "goal" else coarse.init_contact(self.contact, key)
 
     def loss(self, params: dict, batch: CoarseBatch, rng: Array | None) -> tuple[Array, dict]:
+        if rng is not None and self.mirror_probability > 0:
+            batch = augment.mirror_coarse_batch(batch, rng, self.mirror_probability)
         if self.kind == "goal":
             return coarse_losses.goal_loss(params, batch, rng, self.goal, self.loss_cfg, self.readout)
         return coarse_losses.contact_loss(params, batch, rng, self.contact, self.loss_cfg)

@@ -14,6 +14,7 @@ import numpy as np
 from flax import struct
 
 from vidbot_jax import diffusion, fine, tsdf
+from vidbot_jax.train import augment
 
 Array = jax.Array
 
@@ -47,10 +48,13 @@ class FineTask:
     # contact stands in): train for both.
     goal_noise_m: float = 0.02
     goal_dropout: float = 0.1
+    # Share of the training samples mirrored left-right (train.augment; not in the evaluation loss).
+    mirror_probability: float = 0.5
     kind: str = "fine"
 
     def __post_init__(self):
         fine.check_schedule(self.model, self.num_steps)
+        augment.check_probability(self.mirror_probability)
 
     @property
     def model_config(self) -> fine.FineConfig:
@@ -81,6 +85,8 @@ class FineTask:
         what :meth:`loss` averages (row b at noise level k = b K // B with ``rng=None``)."""
         schedule = diffusion.cosine_schedule(self.num_steps)
         b = batch.traj.shape[0]
+        if rng is not None and self.mirror_probability > 0:
+            batch = augment.mirror_fine_batch(batch, rng, self.mirror_probability)
         goal = batch.goal
         if rng is not None:
             key_k, key_noise, key_drop, key_goal, key_gdrop = jax.random.split(rng, 5)
