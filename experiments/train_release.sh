@@ -29,6 +29,7 @@
 #   VAL_FRACTION (0.05) VAL_EVERY (500)   hold out every 20th clip and score goal/contact/fine on them every 500
 #       steps; the release packs each run's best-scoring parameters (params_best/; 0: no hold-out, the last EMA).
 #       The sixth session's fine model, trained without it, had 0.9 cm x0 error on its own clips, 6.9 cm on new ones
+#   MIRROR (0.5)   share of the training samples mirrored left-right (vidbot train --mirror; goal/contact/fine)
 #   SMALL=1   tiny models (a CPU dry run of the whole script)
 # The three trainings run concurrently on the one GPU (each takes a share of its memory: the goal predictor at
 # 256x448 needs about 0.65 GB of activations per sample, so its batch is 32).
@@ -60,6 +61,7 @@ BASE_RELEASE=${BASE_RELEASE:-${INIT_FROM:-}}
 X0_SKIP=${X0_SKIP:-1}
 VAL_FRACTION=${VAL_FRACTION:-0.05}
 VAL_EVERY=${VAL_EVERY:-500}
+MIRROR=${MIRROR:-0.5}
 for m in $MODELS; do case $m in goal|contact|fine) ;; *) echo "MODELS: unknown model $m (goal contact fine)"; exit 2 ;; esac; done
 case " $MODELS " in *" goal "*" contact "*" fine "*) ;; *)
   if [ -z "$BASE_RELEASE" ]; then echo "MODELS=\"$MODELS\" needs BASE_RELEASE (or INIT_FROM) for the others"; exit 2; fi ;;
@@ -77,7 +79,7 @@ export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 hw_flag() { if [ -n "$1" ]; then echo "--resize-hw $1"; fi; }
 init_flag() { case $1 in goal|contact|fine) if [ -n "${INIT_FROM:-}" ]; then echo "--init-from $INIT_FROM"; fi ;; esac; }
 skip_flag() { if [ "$1" = "fine" ] && [ "$X0_SKIP" = "1" ]; then echo "--x0-skip"; fi; }
-val_flags() { case $1 in goal|contact|fine) echo "--val-fraction $VAL_FRACTION --val-every $VAL_EVERY" ;; esac; }
+val_flags() { case $1 in goal|contact|fine) echo "--val-fraction $VAL_FRACTION --val-every $VAL_EVERY --mirror $MIRROR" ;; esac; }
 wants() { case " $MODELS " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
 train() {  # model steps batch memory-fraction out-dir budget hw
   XLA_PYTHON_CLIENT_MEM_FRACTION=$4 $VIDBOT train "$1" --out-dir "$5" --data "$DATA" --steps "$2" \

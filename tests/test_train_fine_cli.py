@@ -57,3 +57,9 @@ def test_cli_errors_exit_2(tmp_path):
     assert r.exit_code == 2 and "fine" in r.output
     r = runner.invoke(app, ["train", "fine", "--out-dir", str(tmp_path / "x"), "--data", str(tmp_path / "none")])
     assert r.exit_code == 2 and "dataset.json" in r.output
+    r = runner.invoke(app, ["train", "vrb", "--out-dir", str(tmp_path / "x"), "--data", str(tmp_path), "--mirror",
+                            "0.5"])
+    assert r.exit_code == 2 and "--mirror applies to goal, contact and fine" in r.output
+    r = runner.invoke(app, ["train", "fine", "--out-dir", str(tmp_path / "x"), "--data", str(tmp_path / "none"),
+                            "--mirror", "1.5"])
+    assert r.exit_code == 2 and "mirror_probability must be in [0, 1]" in r.output
