@@ -110,7 +110,7 @@ def test_the_tasks_mirror_in_training_only(samples):
     np.testing.assert_allclose(m.contact[:, 0], -0.3)
     np.testing.assert_allclose(m.tsdf_origin[:, 0], -4.0)
     np.testing.assert_array_equal(m.object_crop, fb.object_crop[:, :, ::-1])
-    half = augment.mirror_fine_batch(fb, rng, 0.0)
-    np.testing.assert_array_equal(half.traj, fb.traj)
+    unmirrored = augment.mirror_fine_batch(fb, rng, 0.0)
+    np.testing.assert_array_equal(unmirrored.traj, fb.traj)
     with pytest.raises(ValueError, match="mirror_probability"):
         FineTask(mirror_probability=-0.1)

@@ -23,6 +23,9 @@ from vidbot_jax.coarse import Observation
 Array = jax.Array
 
 _X = jnp.array([-1.0, 1.0, 1.0], jnp.float32)
+# fold_in data of the mirror draws: a stream of their own, so that a task's other draws (dropout, noise levels)
+# are those of an unmirrored run with the same key
+_MIRROR_STREAM = 0x6D6972  # "mir"
 
 
 def flip_draws(rng: Array, batch_size: int, probability: float) -> Array:
@@ -74,8 +77,7 @@ def check_probability(p: float) -> None:
 
 
 def _draws(rng: Array, batch_size: int, probability: float) -> Array:
-    # a stream of its own, so that the tasks' other draws (dropout, noise levels) are those of an unmirrored run
-    return flip_draws(jax.random.fold_in(rng, 0x6D6972), batch_size, probability)
+    return flip_draws(jax.random.fold_in(rng, _MIRROR_STREAM), batch_size, probability)
 
 
 def mirror_coarse_batch(batch, rng: Array, probability: float):
