@@ -231,15 +231,15 @@ def train(
             raise ValueError(f"--val-fraction applies to goal, contact and fine; not to {model!r}")
         if mirror is not None and model in BASELINE_TRAINERS:
             raise ValueError(f"--mirror applies to goal, contact and fine; not to {model!r}")
-        held = dict(val_fraction=val_fraction, val_every=val_every)
+        ours = dict(val_fraction=val_fraction, val_every=val_every)  # options of goal, contact and fine only
         if mirror is not None:
-            held["mirror_probability"] = mirror
+            ours["mirror_probability"] = mirror
         if model == "fine":
             from vidbot_jax.train.fine_cli import train_fine_main
 
             if data is None:
                 raise ValueError("the fine model trains on a dataset folder: give --data")
-            summary = train_fine_main(**common, init_from=init_from, x0_skip=x0_skip, **held)
+            summary = train_fine_main(**common, init_from=init_from, x0_skip=x0_skip, **ours)
         elif model in BASELINE_TRAINERS:
             import importlib
 
@@ -258,7 +258,7 @@ def train(
 
             summary = train_coarse_main(model, synthetic=synthetic, image_hw=parse_hw(image_hw, "image_hw"),
                                         resize_hw=parse_hw(resize_hw, "resize_hw") if resize_hw else None,
-                                        init_from=init_from, **common, **held)
+                                        init_from=init_from, **common, **ours)
     except (ValueError, FileNotFoundError) as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e

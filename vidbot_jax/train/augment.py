@@ -29,8 +29,9 @@ _MIRROR_STREAM = 0x6D6972  # "mir"
 
 
 def flip_draws(rng: Array, batch_size: int, probability: float) -> Array:
-    """(B,) bool: which samples of a batch are mirrored (each with ``probability``)."""
-    return jax.random.bernoulli(rng, probability, (batch_size,))
+    """(B,) bool: which samples of a batch are mirrored (each with ``probability``), drawn from ``rng``'s own
+    mirror stream."""
+    return jax.random.bernoulli(jax.random.fold_in(rng, _MIRROR_STREAM), probability, (batch_size,))
 
 
 def mirror_points(points: Array, flip: Array) -> Array:
@@ -76,13 +77,9 @@ def check_probability(p: float) -> None:
         raise ValueError(f"mirror_probability must be in [0, 1]; got {p}")
 
 
-def _draws(rng: Array, batch_size: int, probability: float) -> Array:
-    return flip_draws(jax.random.fold_in(rng, _MIRROR_STREAM), batch_size, probability)
-
-
 def mirror_coarse_batch(batch, rng: Array, probability: float):
     """A ``train.batches.CoarseBatch`` (leading axis B) with each sample mirrored with ``probability``."""
-    flip = _draws(rng, batch.contact_points.shape[0], probability)
+    flip = flip_draws(rng, batch.contact_points.shape[0], probability)
     return batch.replace(
         obs=jax.vmap(mirror_observation)(batch.obs, flip),
         contact_points=jax.vmap(mirror_points)(batch.contact_points, flip),
@@ -93,7 +90,7 @@ def mirror_coarse_batch(batch, rng: Array, probability: float):
 def mirror_fine_batch(batch, rng: Array, probability: float):
     """A ``train.fine_step.FineBatch`` (leading axis B) with each sample mirrored with ``probability``: the
     trajectory, goal and contact, the network TSDF cube and the object crop."""
-    flip = _draws(rng, batch.traj.shape[0], probability)
+    flip = flip_draws(rng, batch.traj.shape[0], probability)
     values, origin = jax.vmap(mirror_volume)(batch.tsdf_values, batch.tsdf_origin, batch.tsdf_voxel_size, flip)
     return batch.replace(
         traj=jax.vmap(mirror_points)(batch.traj, flip), goal=jax.vmap(mirror_points)(batch.goal, flip),

@@ -218,16 +218,16 @@ def fit(task, ds: Samples, cfg: TrainConfig, out: Path, config: dict[str, Any], 
     if val is not None:
         eval_fn = jax.jit(lambda p, b: _eval_metrics(task, p, b))
 
-        def keep_if_best(step: int, scores: dict[str, float]) -> None:
+        def keep_if_best(step: int, scores: dict[str, float], params) -> None:
             nonlocal best
             if best is None or scores["val_loss"] < best["val_loss"]:
                 best = {"step": step, **scores}
-                checkpoint.save_params(out / "params_best", jax.device_get(state.ema_params))
+                checkpoint.save_params(out / "params_best", jax.device_get(params))
                 best_path.write_text(json.dumps(best))
 
         if start == 0:  # the starting parameters' score (a warm start's: what fine-tuning must beat)
             scores = validate(eval_fn, state.ema_params, val, cfg.batch_size, mesh)
-            keep_if_best(0, scores)
+            keep_if_best(0, scores, state.ema_params)
             with log_path.open("a") as f:
                 f.write(json.dumps({**scores, "step": 0, "time_s": 0.0}) + "\n")
     end = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
@@ -250,7 +250,7 @@ def fit(task, ds: Samples, cfg: TrainConfig, out: Path, config: dict[str, Any], 
             m = metrics_to_host(metrics) if logged else {}
             if scored:
                 scores = validate(eval_fn, state.ema_params, val, cfg.batch_size, mesh)
-                keep_if_best(done, scores)
+                keep_if_best(done, scores, state.ema_params)
                 m.update(scores)
             now = time.perf_counter()
             m.update(step=done, time_s=now - t0, steps_per_s=(done - n_last) / max(now - t_last, 1e-9))
