@@ -425,7 +425,12 @@ def handheld_path(rng: np.random.Generator, cfg: SyntheticConfig, eye0: np.ndarr
 
 
 class ClipRenderer:
-    """Renders RGB, z-depth and segmentation of a MuJoCo model from a posed OpenCV camera."""
+    """Renders RGB, z-depth and geom ids of a MuJoCo model from a posed OpenCV camera, in two GL passes.
+
+    A colour pass, then one segmentation pass whose depth buffer is read together with its ids. ``mujoco.Renderer``
+    takes its depth from a segmentation-flagged render too, so the depth is that render's, from one pass fewer (and
+    one scene update instead of three). Rendering is most of a demonstration clip's build time.
+    """
 
     def __init__(self, model, height: int, width: int, camera: str = "cam", hidden_groups: tuple[int, ...] = ()):
         import mujoco
@@ -436,11 +441,29 @@ class ClipRenderer:
         self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
         if self.cam_id < 0:
             raise ValueError(f"the model has no camera named {camera!r}")
+        buffer_hw = (model.vis.global_.offheight, model.vis.global_.offwidth)
+        if height > buffer_hw[0] or width > buffer_hw[1]:
+            raise ValueError(f"image {height}x{width} exceeds the model's offscreen buffer {buffer_hw[0]}x"
+                             f"{buffer_hw[1]} (<visual><global offheight=... offwidth=.../>)")
         self.camera = camera
-        self.renderer = mujoco.Renderer(model, height=height, width=width)
+        self.height, self.width = int(height), int(width)
         self.option = mujoco.MjvOption()
         for g in hidden_groups:  # e.g. the benchmark's gripper (group 3) in a human demonstration
             self.option.geomgroup[g] = 0
+        self._view = mujoco.MjvCamera()
+        self._view.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._view.fixedcamid = self.cam_id
+        self._gl = mujoco.GLContext(self.width, self.height)
+        self._gl.make_current()
+        self._scene = mujoco.MjvScene(model, maxgeom=10000)
+        self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
+        # reversed z (far = 0) keeps depth precision at range
+        self._context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
+        self._rgb = np.empty((self.height, self.width, 3), np.uint8)
+        self._ids = np.empty((self.height, self.width, 3), np.uint8)
+        self._zbuf = np.empty((self.height, self.width), np.float32)
 
     def set_camera(self, world_from_cam: np.ndarray, fovy_deg: float) -> None:
         R_mj = world_from_cam[:3, :3] @ np.diag([1.0, -1.0, -1.0])
@@ -448,23 +471,44 @@ class ClipRenderer:
         self.model.cam_quat[self.cam_id] = mat_to_quat_wxyz(R_mj)
         self.model.cam_fovy[self.cam_id] = fovy_deg
 
+    def _metric_depth(self, zbuf: np.ndarray) -> np.ndarray:
+        """Reversed-z buffer values (1 = near plane, 0 = far plane) -> z-depth in metres (float64 inversion)."""
+        extent = self.model.stat.extent
+        near = float(np.float32(self.model.vis.map.znear * extent))
+        far = float(np.float32(self.model.vis.map.zfar * extent))
+        return (far * near / (near + zbuf.astype(np.float64) * (far - near))).astype(np.float32)
+
     def render_all(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rgb (H, W, 3) uint8, depth (H, W) float32 m, geom id (H, W) int32, -1 = none) for the current data."""
+        mj = self.mj
         # kinematics only: everything here is posed, nothing is simulated
-        self.mj.mj_kinematics(self.model, self.data)
-        self.mj.mj_camlight(self.model, self.data)
-        r = self.renderer
-        r.update_scene(self.data, camera=self.camera, scene_option=self.option)
-        rgb = r.render().copy()
-        r.enable_depth_rendering()
-        r.update_scene(self.data, camera=self.camera, scene_option=self.option)
-        depth = r.render().astype(np.float32).copy()
-        r.disable_depth_rendering()
-        r.enable_segmentation_rendering()
-        r.update_scene(self.data, camera=self.camera, scene_option=self.option)
-        seg = r.render().copy()
-        r.disable_segmentation_rendering()
-        geom = np.where(seg[..., 1] == int(self.mj.mjtObj.mjOBJ_GEOM), seg[..., 0], -1).astype(np.int32)
+        mj.mj_kinematics(self.model, self.data)
+        mj.mj_camlight(self.model, self.data)
+        self._gl.make_current()
+        scene = self._scene
+        mj.mjv_updateScene(self.model, self.data, self.option, None, self._view, mj.mjtCatBit.mjCAT_ALL.value, scene)
+        mj.mjr_render(self._rect, scene, self._context)
+        mj.mjr_readPixels(self._rgb, None, self._rect, self._context)
+        flags = scene.flags.copy()
+        try:
+            scene.flags[mj.mjtRndFlag.mjRND_SEGMENT] = True
+            scene.flags[mj.mjtRndFlag.mjRND_IDCOLOR] = True
+            mj.mjr_render(self._rect, scene, self._context)
+            mj.mjr_readPixels(self._ids, self._zbuf, self._rect, self._context)
+        finally:
+            np.copyto(scene.flags, flags)
+        # GL rows run bottom-up; the id colour of a pixel is 1 + the scene index of its geom (0: background)
+        rgb = np.ascontiguousarray(self._rgb[::-1])
+        code = self._ids[::-1].astype(np.int64)
+        code = code[..., 0] + (code[..., 1] << 8) + (code[..., 2] << 16)
+        lut = np.full(scene.ngeom + 1, -1, np.int32)
+        geom_type = int(mj.mjtObj.mjOBJ_GEOM)
+        for g in scene.geoms[:scene.ngeom]:
+            if g.segid >= 0 and g.objtype == geom_type:
+                lut[g.segid + 1] = g.objid
+        known = code <= scene.ngeom
+        geom = np.where(known, lut[np.where(known, code, 0)], -1)
+        depth = self._metric_depth(self._zbuf[::-1])
         far = self.model.vis.map.zfar * self.model.stat.extent
         depth[(depth >= 0.999 * far) | (geom < 0)] = 0.0
         return rgb, depth, geom
@@ -473,7 +517,11 @@ class ClipRenderer:
         return geometry.cam_from_world_mujoco(self.data.cam_xpos[self.cam_id], self.data.cam_xmat[self.cam_id])
 
     def close(self) -> None:
-        self.renderer.close()
+        if self._context is not None:
+            self._gl.make_current()
+            self._context.free()
+            self._context = None
+            self._gl.free()
 
 
 def _in_view(K, cam_from_world, pts_world, h, w, margin=8) -> np.ndarray:
