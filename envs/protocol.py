@@ -18,8 +18,9 @@ evidence from the same environments:
   ``trajectories`` times with keys ``fold_in(call_key, r)``). The call key of (task number t, instance i,
   view j) is ``fold_in(fold_in(fold_in(PRNGKey(seed), t), i), j)``; it does not depend on which other tasks
   are run. Policies that take several observations at once (``policy.many``: the learned ones) get the views
-  in groups of ``many_group`` (one compiled shape) with the group key ``fold_in(instance key, 10000 + g)``;
-  row j of a group draws with ``predict``'s per-row stream, recorded as the trial key ``[group key..., row]``.
+  in groups of ``min(many_group, views_per_task)`` (one compiled shape) with the group key
+  ``fold_in(instance key, 10000 + g)``; row j of a group draws with ``predict``'s per-row stream, recorded as
+  the trial key ``[group key..., row]``.
 
 Per task that is ``instances * views_per_task * trajectories`` trials (5 x 20 x 5 = 500 by default).
 
@@ -211,11 +212,13 @@ def collect_extended_trials(policy, tasks="all", views_per_task: int = 20, traje
             per_view: list[list] = []
             if hasattr(pol, "many"):
                 # Views go to the policy in fixed-size groups (one compiled shape); view j's draw uses the
-                # group key's row stream, recorded as [group key, row].
-                for g in range(0, len(obs_all), many_group):
-                    group = obs_all[g:g + many_group]
-                    pad = group + group[-1:] * (many_group - len(group))
-                    gkey = jax.random.fold_in(inst_key, 10_000 + g // many_group)
+                # group key's row stream, recorded as [group key, row]. Fewer views than a group make the group
+                # smaller rather than padded: a row's draw does not depend on the others, so only the work changes.
+                group_size = min(many_group, views_per_task)
+                for g in range(0, len(obs_all), group_size):
+                    group = obs_all[g:g + group_size]
+                    pad = group + group[-1:] * (group_size - len(group))
+                    gkey = jax.random.fold_in(inst_key, 10_000 + g // group_size)
                     outs = pol.many(pad, inst, gkey, top_k=trajectories)[:len(group)]
                     for row, (o, affs) in enumerate(zip(group, outs, strict=True)):
                         affs = validate_affordance(affs, o.K, o.shape)

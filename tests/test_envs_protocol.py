@@ -96,6 +96,28 @@ def test_batched_policy_gets_top_k():
     assert tr[0].key == tr[1].key  # one call per view: its key
 
 
+def test_extended_protocol_groups_views_for_a_many_policy_without_padding_past_the_views():
+    from envs.policies import oracle_policy
+
+    sizes = []
+
+    def pol(obs, task, key):
+        return oracle_policy(obs, task)
+
+    def many(observations, task, key, top_k=1):
+        sizes.append(len(observations))
+        return [type(a)(*[np.repeat(x, top_k, axis=0) for x in (a.contact, a.approach, a.trajectory)])
+                for a in (oracle_policy(o, task) for o in observations)]
+
+    pol.many = many
+    few = collect_extended_trials(pol, "T06", views_per_task=2, trajectories=2, instances=1, render=False)
+    assert sizes == [2] and len(few) == 4 and [t.rank for t in few] == [0, 1, 0, 1]
+    assert few[0].key[:-1] == few[2].key[:-1] and (few[0].key[-1], few[2].key[-1]) == (0, 1)  # one group's rows
+    sizes.clear()
+    many_views = collect_extended_trials(pol, "T06", views_per_task=7, trajectories=1, instances=1, render=False)
+    assert sizes == [5, 5] and len(many_views) == 7  # groups of 5; the last padded to the compiled shape
+
+
 def test_oracle_and_still_extended_cpu():
     kw = dict(tasks="T06", views_per_task=2, trajectories=2, instances=2, seed=0, render=False)
     tr = collect_extended_trials("oracle", **kw)
