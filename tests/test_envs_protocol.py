@@ -80,6 +80,11 @@ def test_extended_trials_seeded():
     assert _fingerprint(only) == [f for f in fa if f[0] == "T11"]
 
 
+def _repeat_rows(aff, k: int):
+    """A one-row affordance repeated as k ranked rows (a stand-in for a policy's top-k)."""
+    return type(aff)(*[np.repeat(x, k, axis=0) for x in (aff.contact, aff.approach, aff.trajectory)])
+
+
 def test_batched_policy_gets_top_k():
     from envs.policies import oracle_policy
 
@@ -87,8 +92,7 @@ def test_batched_policy_gets_top_k():
 
     def pol(obs, task, key, trials=1, top_k=1):
         calls.append((trials, top_k))
-        one = oracle_policy(obs, task)
-        return type(one)(*[np.repeat(x, top_k, axis=0) for x in (one.contact, one.approach, one.trajectory)])
+        return _repeat_rows(oracle_policy(obs, task), top_k)
 
     pol.batched_trials = True
     tr = collect_extended_trials(pol, "T06", views_per_task=2, trajectories=3, instances=1, render=False)
@@ -106,8 +110,7 @@ def test_extended_protocol_groups_views_for_a_many_policy_without_padding_past_t
 
     def many(observations, task, key, top_k=1):
         sizes.append(len(observations))
-        return [type(a)(*[np.repeat(x, top_k, axis=0) for x in (a.contact, a.approach, a.trajectory)])
-                for a in (oracle_policy(o, task) for o in observations)]
+        return [_repeat_rows(oracle_policy(o, task), top_k) for o in observations]
 
     pol.many = many
     few = collect_extended_trials(pol, "T06", views_per_task=2, trajectories=2, instances=1, render=False)
