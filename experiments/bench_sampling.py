@@ -52,6 +52,7 @@ def main() -> None:
                     help="observations per vmapped chunk (195 = 3 x 65; on an H100 15 / 39 / 65 took 6.0 / 5.2 / "
                          "4.9 s for 195 observations, BENCHMARKS.md)")
     ap.add_argument("--dtype", default="float32")
+    ap.add_argument("--conv-impl", default="xla", help="FineConfig.conv_impl: xla | matmul (the U-Net's convolutions)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--guide-wrt", default="noisy")
     ap.add_argument("--collision", default="exact", help="exact | field (precomputed J_collide table)")
@@ -68,11 +69,11 @@ def main() -> None:
     if args.small:
         cfg = fine.FineConfig(horizon=16, tsdf_resolution=8, feature_dim=8, tsdf_unet_features=(8, 16), unet_base=8,
                               unet_mults=(1, 2, 4), object_crop=16, vit_dim=16, vit_depth=1, vit_heads=2, cond_dim=32,
-                              time_dim=8, dtype=args.dtype)
+                              time_dim=8, dtype=args.dtype, conv_impl=args.conv_impl)
         n, steps, res_guide, n_hand, h, w = 4, 10, 32, 64, 64, 112
         args.batch, args.chunk = min(args.batch, 4), min(args.chunk, 2)
     else:
-        cfg = fine.FineConfig(dtype=args.dtype)
+        cfg = fine.FineConfig(dtype=args.dtype, conv_impl=args.conv_impl)
         n, steps, res_guide, n_hand, h, w = 40, 100, 128, 2048, 256, 448
     K = geometry.intrinsics_from_fovy(60.0, h, w)
     rng = np.random.default_rng(0)
@@ -146,7 +147,8 @@ def main() -> None:
                              "ms_per_observation": float(min(walls) / (chunks * b) * 1e3)}
     dev = jax.devices()[0]
     print(json.dumps({"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
-                      "date": time.strftime("%Y-%m-%d"), "dtype": args.dtype, "guide_wrt": args.guide_wrt,
+                      "date": time.strftime("%Y-%m-%d"), "dtype": args.dtype, "conv_impl": args.conv_impl,
+                      "guide_wrt": args.guide_wrt,
                       "collision": args.collision, "unroll": args.unroll, "chunk": b,
                       "xla_flags": os.environ.get("XLA_FLAGS", ""),
                       "num_samples": n, "steps": steps, "horizon": cfg.horizon, "guidance_tsdf": res_guide,

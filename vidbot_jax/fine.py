@@ -55,6 +55,9 @@ class FineConfig:
     cond_heads: int = 4
     stop_feature_gradient: bool = True
     dtype: str = "float32"  # activations: "float32" or "bfloat16" (parameters stay float32)
+    # How the temporal U-Net's convolutions are computed: "xla" (XLA's convolution) or "matmul" (one matrix
+    # product over shifted copies each; the same parameters and function, see ``nn.unet1d``). Speed only.
+    conv_impl: str = "xla"
     # Output parameterisation. 0: the network's output is x0 (the original). K > 0: x0 = c_skip(k) x_k +
     # c_out(k) F (EDM-style preconditioning over the K-step cosine schedule, see :func:`skip_coefficients`), so
     # that at low noise x0 follows x_k by construction. A directly parameterised model trained briefly learns
@@ -123,7 +126,8 @@ class FineModel(nn.Module):
         self.cond_block = TransformerBlock(c.cond_dim, c.cond_heads)
         self.cond_out = nn.Dense(c.cond_dim)
         self.time_mlp = nn.Dense(c.time_dim)
-        self.unet = TemporalUNet(out_features=3, base_features=c.unet_base, dim_mults=tuple(c.unet_mults), dtype=dt)
+        self.unet = TemporalUNet(out_features=3, base_features=c.unet_base, dim_mults=tuple(c.unet_mults), dtype=dt,
+                                 conv_impl=c.conv_impl)
 
     def _condition(self, obj_feat: Array, text_emb: Array, goal: Array, contact: Array) -> Array:
         c = self.config

@@ -4,6 +4,12 @@ Input (B, H, C_in) with H the horizon (waypoints) and C_in = 3 + feature channel
 Residual blocks are Conv1d(k=5) -> GroupNorm(8) -> Mish, twice, with the conditioning vector injected between
 them as FiLM (scale and shift), an allowed improvement over the original's additive conditioning.
 Two down- and two up-samplings for ``dim_mults=(2, 4, 8)``: H must be divisible by 4 (H = 80 -> 40 -> 20).
+
+``conv_impl="matmul"`` computes every convolution as one matrix product over the k shifted copies of its input
+(:func:`conv1d_as_matmul`) instead of XLA's convolution; the parameters and the function are the same (tests:
+``test_unet1d.py``), only the kernels XLA emits differ. At sampling sizes (80 rows of 80 waypoints) a GPU step is
+a few hundred tiny kernels, so which of the two is faster is a benchmark question (``bench_sampling.py
+--conv-impl``), not a modelling one.
 """
 
 from __future__ import annotations
@@ -13,8 +19,90 @@ from collections.abc import Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 Array = jax.Array
+CONV_IMPLS = ("xla", "matmul")
+
+
+def _check_conv_impl(conv_impl: str) -> None:
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"conv_impl must be one of {CONV_IMPLS}; got {conv_impl!r}")
+
+
+def transpose_padding(kernel_size: int, stride: int, padding: str) -> tuple[int, int]:
+    """The explicit (low, high) padding of ``lax.conv_transpose``'s 'SAME' / 'VALID' on one spatial axis."""
+    if padding == "SAME":
+        pad_len = kernel_size + stride - 2
+        low = kernel_size - 1 if stride > kernel_size - 1 else int(np.ceil(pad_len / 2))
+    elif padding == "VALID":
+        pad_len = kernel_size + stride - 2 + max(kernel_size - stride, 0)
+        low = kernel_size - 1
+    else:
+        raise ValueError(f"padding must be 'SAME' or 'VALID'; got {padding!r}")
+    return low, pad_len - low
+
+
+def conv1d_as_matmul(lhs: Array, rhs: Array, window_strides, padding, lhs_dilation=None, rhs_dilation=None,
+                     dimension_numbers=None, feature_group_count: int = 1, precision=None,
+                     preferred_element_type=None) -> Array:
+    """``lax.conv_general_dilated`` for 1D channels-last inputs, as ONE matrix product.
+
+    lhs (B, W, C_in), rhs (k, C_in, C_out) -> (B, W_out, C_out). The k shifted (strided) views of the padded
+    input are stacked into (B, W_out, k C_in) and multiplied by the kernel reshaped to (k C_in, C_out).
+    ``lhs_dilation`` (transposed convolutions) interleaves zeros. Supports what the temporal U-Net uses: no
+    kernel dilation, no feature groups.
+    """
+    if lhs.ndim != 3 or rhs.ndim != 3:
+        raise ValueError(f"conv1d_as_matmul: expected lhs (B, W, C) and rhs (k, C_in, C_out); got {lhs.shape}, "
+                         f"{rhs.shape}")
+    if feature_group_count != 1 or (rhs_dilation is not None and tuple(rhs_dilation) != (1,)):
+        raise ValueError("conv1d_as_matmul supports neither feature groups nor kernel dilation")
+    if dimension_numbers is not None:
+        dn = jax.lax.conv_dimension_numbers(lhs.shape, rhs.shape, dimension_numbers)
+        if tuple(dn.lhs_spec) != (0, 2, 1) or tuple(dn.rhs_spec) != (2, 1, 0) or tuple(dn.out_spec) != (0, 2, 1):
+            raise ValueError(f"conv1d_as_matmul needs channels-last (NWC, WIO, NWC); got {dimension_numbers}")
+    k = rhs.shape[0]
+    (stride,) = tuple(window_strides)
+    dil = 1 if lhs_dilation is None else tuple(lhs_dilation)[0]
+    x = lhs
+    if dil > 1:
+        b, w, c = x.shape
+        x = jnp.concatenate([x[:, :, None, :], jnp.zeros((b, w, dil - 1, c), x.dtype)], axis=2)
+        x = x.reshape(b, w * dil, c)[:, : (w - 1) * dil + 1]
+    if isinstance(padding, str):
+        (pads,) = jax.lax.padtype_to_pads(x.shape[1:2], (k,), (stride,), padding)
+    else:
+        (pads,) = tuple(tuple(p) for p in padding)
+    x = jnp.pad(x, ((0, 0), tuple(pads), (0, 0)))
+    w_out = (x.shape[1] - k) // stride + 1
+    if w_out < 1:
+        raise ValueError(f"conv1d_as_matmul: kernel {k} longer than the padded input {x.shape[1]}")
+    cols = jnp.concatenate([x[:, i: i + stride * (w_out - 1) + 1: stride] for i in range(k)], axis=-1)
+    return jax.lax.dot_general(cols, rhs.reshape(k * rhs.shape[1], rhs.shape[2]), (((2,), (0,)), ((), ())),
+                               precision=precision, preferred_element_type=preferred_element_type)
+
+
+class ConvTranspose1d(nn.Module):
+    """``nn.ConvTranspose`` (1D, channels last, 'SAME' or 'VALID', no kernel transpose) through
+    :func:`conv1d_as_matmul`; the same parameters ('kernel' (k, C_in, C_out), 'bias') and initialisers."""
+
+    features: int
+    kernel_size: int
+    strides: int = 1
+    padding: str = "SAME"
+    dtype: jnp.dtype = jnp.float32
+    kernel_init: nn.initializers.Initializer = nn.initializers.lecun_normal()
+    bias_init: nn.initializers.Initializer = nn.initializers.zeros_init()
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        kernel = self.param("kernel", self.kernel_init, (self.kernel_size, x.shape[-1], self.features), jnp.float32)
+        bias = self.param("bias", self.bias_init, (self.features,), jnp.float32)
+        x, kernel, bias = nn.dtypes.promote_dtype(x, kernel, bias, dtype=self.dtype)
+        pads = transpose_padding(self.kernel_size, self.strides, self.padding)
+        y = conv1d_as_matmul(x, kernel, (1,), (pads,), lhs_dilation=(self.strides,))
+        return y + bias
 
 
 def mish(x: Array) -> Array:
@@ -29,6 +117,12 @@ def sinusoidal_embedding(t: Array, dim: int, max_period: float = 10000.0) -> Arr
     return jnp.concatenate([jnp.sin(args), jnp.cos(args)], axis=-1)
 
 
+def _conv_fn(conv_impl: str):
+    """The ``conv_general_dilated`` that ``nn.Conv`` gets: None (XLA's convolution) or the matmul form."""
+    _check_conv_impl(conv_impl)
+    return conv1d_as_matmul if conv_impl == "matmul" else None
+
+
 class Conv1dBlock(nn.Module):
     """Conv1d -> GroupNorm -> Mish (optionally FiLM-modulated before the activation)."""
 
@@ -36,10 +130,12 @@ class Conv1dBlock(nn.Module):
     kernel_size: int = 5
     groups: int = 8
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, x: Array, film: Array | None = None) -> Array:
-        x = nn.Conv(self.features, (self.kernel_size,), padding="SAME", dtype=self.dtype)(x)
+        x = nn.Conv(self.features, (self.kernel_size,), padding="SAME", dtype=self.dtype,
+                    conv_general_dilated=_conv_fn(self.conv_impl))(x)
         x = nn.GroupNorm(num_groups=self.groups, dtype=self.dtype)(x)
         if film is not None:
             scale, shift = jnp.split(film, 2, axis=-1)
@@ -52,13 +148,16 @@ class ResidualTemporalBlock(nn.Module):
     kernel_size: int = 5
     groups: int = 8
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, x: Array, cond: Array) -> Array:
         film = nn.Dense(2 * self.features, dtype=self.dtype)(mish(cond))
-        h = Conv1dBlock(self.features, self.kernel_size, self.groups, self.dtype)(x)
-        h = Conv1dBlock(self.features, self.kernel_size, self.groups, self.dtype)(h, film)
-        skip = x if x.shape[-1] == self.features else nn.Conv(self.features, (1,), dtype=self.dtype)(x)
+        block = lambda: Conv1dBlock(self.features, self.kernel_size, self.groups, self.dtype, self.conv_impl)  # noqa: E731
+        h = block()(x)
+        h = block()(h, film)
+        skip = x if x.shape[-1] == self.features else nn.Conv(
+            self.features, (1,), dtype=self.dtype, conv_general_dilated=_conv_fn(self.conv_impl))(x)
         return h + skip
 
 
@@ -71,26 +170,31 @@ class TemporalUNet(nn.Module):
     kernel_size: int = 5
     groups: int = 8
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"  # "xla" | "matmul" (module docstring)
 
     @nn.compact
     def __call__(self, x: Array, cond: Array) -> Array:
         dims = [self.base_features * m for m in self.dim_mults]
         x = x.astype(self.dtype)
         cond = cond.astype(self.dtype)
-        block = lambda f: ResidualTemporalBlock(f, self.kernel_size, self.groups, self.dtype)  # noqa: E731
+        conv = _conv_fn(self.conv_impl)
+        block = lambda f: ResidualTemporalBlock(f, self.kernel_size, self.groups, self.dtype, self.conv_impl)  # noqa: E731
         skips = []
         for i, f in enumerate(dims):
             x = block(f)(x, cond)
             x = block(f)(x, cond)
             skips.append(x)
             if i < len(dims) - 1:
-                x = nn.Conv(f, (3,), strides=(2,), padding=((1, 1),), dtype=self.dtype)(x)
+                x = nn.Conv(f, (3,), strides=(2,), padding=((1, 1),), dtype=self.dtype, conv_general_dilated=conv)(x)
         x = block(dims[-1])(x, cond)
         x = block(dims[-1])(x, cond)
-        for i, f in reversed(list(enumerate(dims[:-1]))):
-            x = nn.ConvTranspose(f, (4,), strides=(2,), padding="SAME", dtype=self.dtype)(x)
+        for j, (i, f) in enumerate(reversed(list(enumerate(dims[:-1])))):
+            if self.conv_impl == "matmul":  # named as nn.ConvTranspose would be: the same parameter tree
+                x = ConvTranspose1d(f, 4, strides=2, padding="SAME", dtype=self.dtype, name=f"ConvTranspose_{j}")(x)
+            else:
+                x = nn.ConvTranspose(f, (4,), strides=(2,), padding="SAME", dtype=self.dtype)(x)
             x = jnp.concatenate([x, skips[i]], axis=-1)
             x = block(f)(x, cond)
             x = block(f)(x, cond)
-        x = Conv1dBlock(self.base_features, self.kernel_size, self.groups, self.dtype)(x)
-        return nn.Conv(self.out_features, (1,), dtype=jnp.float32)(x).astype(jnp.float32)
+        x = Conv1dBlock(self.base_features, self.kernel_size, self.groups, self.dtype, self.conv_impl)(x)
+        return nn.Conv(self.out_features, (1,), dtype=jnp.float32, conv_general_dilated=conv)(x).astype(jnp.float32)
