@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vidbot_jax.nn.unet1d import ConvTranspose1d, TemporalUNet, conv1d_as_matmul
+from vidbot_jax.nn.unet1d import ConvTranspose1d, TemporalUNet, conv1d_as_matmul, resolve_conv_impl
 
 RNG = np.random.default_rng(0)
 
@@ -47,11 +47,16 @@ def test_conv1d_as_matmul_rejects_what_it_does_not_compute():
         TemporalUNet(conv_impl="cudnn").init(jax.random.PRNGKey(0), jnp.zeros((1, 8, 3)), jnp.zeros((1, 4)))
 
 
+def test_auto_takes_the_matmul_form_on_the_cpu_only():
+    assert resolve_conv_impl("auto") == ("matmul" if jax.default_backend() == "cpu" else "xla")
+    assert resolve_conv_impl("xla") == "xla" and resolve_conv_impl("matmul") == "matmul"
+
+
 def test_temporal_unet_matmul_path_has_the_same_parameters_and_output():
     x = jnp.asarray(RNG.normal(size=(4, 16, 7)), jnp.float32)
     cond = jnp.asarray(RNG.normal(size=(4, 12)), jnp.float32)
     kw = dict(out_features=3, base_features=8, dim_mults=(1, 2, 4))
-    ref, fast = TemporalUNet(**kw), TemporalUNet(**kw, conv_impl="matmul")
+    ref, fast = TemporalUNet(**kw, conv_impl="xla"), TemporalUNet(**kw, conv_impl="matmul")
     params = jax.jit(ref.init)(jax.random.PRNGKey(1), x, cond)
     params_fast = jax.jit(fast.init)(jax.random.PRNGKey(1), x, cond)
     # The same tree, shapes and initial values: a checkpoint of one loads into the other.

@@ -7,9 +7,9 @@ Two down- and two up-samplings for ``dim_mults=(2, 4, 8)``: H must be divisible 
 
 ``conv_impl="matmul"`` computes every convolution as one matrix product over the k shifted copies of its input
 (:func:`conv1d_as_matmul`) instead of XLA's convolution; the parameters and the function are the same (tests:
-``test_unet1d.py``), only the kernels XLA emits differ. At sampling sizes (80 rows of 80 waypoints) a GPU step is
-a few hundred tiny kernels, so which of the two is faster is a benchmark question (``bench_sampling.py
---conv-impl``), not a modelling one.
+``test_nn_unet1d.py``), only the kernels XLA emits differ, so which is faster is a benchmark question
+(``bench_sampling.py --conv-impl``), not a modelling one. "auto" (the default) takes the matmul form on the CPU,
+where it was measured faster, and XLA's convolution elsewhere.
 """
 
 from __future__ import annotations
@@ -22,12 +22,18 @@ import jax.numpy as jnp
 import numpy as np
 
 Array = jax.Array
-CONV_IMPLS = ("xla", "matmul")
+CONV_IMPLS = ("auto", "xla", "matmul")
 
 
-def _check_conv_impl(conv_impl: str) -> None:
+def resolve_conv_impl(conv_impl: str) -> str:
+    """"auto" -> "matmul" on the CPU (1.7x faster for the whole guided sampler there: 81 s against 137 s for
+    one full-size observation, experiments/README.md), "xla" elsewhere (the measured GPU figures); others as given.
+    """
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"conv_impl must be one of {CONV_IMPLS}; got {conv_impl!r}")
+    if conv_impl == "auto":
+        return "matmul" if jax.default_backend() == "cpu" else "xla"
+    return conv_impl
 
 
 def transpose_padding(kernel_size: int, stride: int, padding: str) -> tuple[int, int]:
@@ -119,8 +125,7 @@ def sinusoidal_embedding(t: Array, dim: int, max_period: float = 10000.0) -> Arr
 
 def _conv_fn(conv_impl: str):
     """The ``conv_general_dilated`` that ``nn.Conv`` gets: None (XLA's convolution) or the matmul form."""
-    _check_conv_impl(conv_impl)
-    return conv1d_as_matmul if conv_impl == "matmul" else None
+    return conv1d_as_matmul if resolve_conv_impl(conv_impl) == "matmul" else None
 
 
 class Conv1dBlock(nn.Module):
@@ -170,15 +175,16 @@ class TemporalUNet(nn.Module):
     kernel_size: int = 5
     groups: int = 8
     dtype: jnp.dtype = jnp.float32
-    conv_impl: str = "xla"  # "xla" | "matmul" (module docstring)
+    conv_impl: str = "auto"  # "auto" | "xla" | "matmul" (module docstring)
 
     @nn.compact
     def __call__(self, x: Array, cond: Array) -> Array:
         dims = [self.base_features * m for m in self.dim_mults]
         x = x.astype(self.dtype)
         cond = cond.astype(self.dtype)
-        conv = _conv_fn(self.conv_impl)
-        block = lambda f: ResidualTemporalBlock(f, self.kernel_size, self.groups, self.dtype, self.conv_impl)  # noqa: E731
+        impl = resolve_conv_impl(self.conv_impl)
+        conv = _conv_fn(impl)
+        block = lambda f: ResidualTemporalBlock(f, self.kernel_size, self.groups, self.dtype, impl)  # noqa: E731
         skips = []
         for i, f in enumerate(dims):
             x = block(f)(x, cond)
@@ -189,12 +195,12 @@ class TemporalUNet(nn.Module):
         x = block(dims[-1])(x, cond)
         x = block(dims[-1])(x, cond)
         for j, (i, f) in enumerate(reversed(list(enumerate(dims[:-1])))):
-            if self.conv_impl == "matmul":  # named as nn.ConvTranspose would be: the same parameter tree
+            if impl == "matmul":  # named as nn.ConvTranspose would be: the same parameter tree
                 x = ConvTranspose1d(f, 4, strides=2, padding="SAME", dtype=self.dtype, name=f"ConvTranspose_{j}")(x)
             else:
                 x = nn.ConvTranspose(f, (4,), strides=(2,), padding="SAME", dtype=self.dtype)(x)
             x = jnp.concatenate([x, skips[i]], axis=-1)
             x = block(f)(x, cond)
             x = block(f)(x, cond)
-        x = Conv1dBlock(self.base_features, self.kernel_size, self.groups, self.dtype, self.conv_impl)(x)
+        x = Conv1dBlock(self.base_features, self.kernel_size, self.groups, self.dtype, impl)(x)
         return nn.Conv(self.out_features, (1,), dtype=jnp.float32, conv_general_dilated=conv)(x).astype(jnp.float32)
