@@ -53,8 +53,8 @@ def main() -> None:
                     help="observations per vmapped chunk (195 = 3 x 65; on an H100 15 / 39 / 65 took 6.0 / 5.2 / "
                          "4.9 s for 195 observations, BENCHMARKS.md)")
     ap.add_argument("--dtype", default="float32")
-    ap.add_argument("--conv-impl", default="auto",
-                    help="FineConfig.conv_impl: auto | xla | matmul (the U-Net's convolutions)")
+    ap.add_argument("--conv-impl", default="xla", choices=unet1d.CONV_IMPLS,
+                    help="FineConfig.conv_impl: how the U-Net's convolutions are computed")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--guide-wrt", default="noisy")
     ap.add_argument("--collision", default="exact", help="exact | field (precomputed J_collide table)")
@@ -150,7 +150,7 @@ def main() -> None:
     dev = jax.devices()[0]
     print(json.dumps({"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
                       "date": time.strftime("%Y-%m-%d"), "dtype": args.dtype,
-                      "conv_impl": unet1d.resolve_conv_impl(args.conv_impl), "guide_wrt": args.guide_wrt,
+                      "conv_impl": args.conv_impl, "guide_wrt": args.guide_wrt,
                       "collision": args.collision, "unroll": args.unroll, "chunk": b,
                       "xla_flags": os.environ.get("XLA_FLAGS", ""),
                       "num_samples": n, "steps": steps, "horizon": cfg.horizon, "guidance_tsdf": res_guide,

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vidbot_jax.nn.unet1d import ConvTranspose1d, TemporalUNet, conv1d_as_matmul, resolve_conv_impl
+from vidbot_jax.nn.unet1d import ConvTranspose1d, TemporalUNet, conv1d_as_matmul
 
 RNG = np.random.default_rng(0)
 
@@ -46,10 +46,6 @@ def test_conv1d_as_matmul_rejects_what_it_does_not_compute():
     with pytest.raises(ValueError, match="conv_impl"):
         TemporalUNet(conv_impl="cudnn").init(jax.random.PRNGKey(0), jnp.zeros((1, 8, 3)), jnp.zeros((1, 4)))
 
-
-def test_auto_takes_the_matmul_form_on_the_cpu_only():
-    assert resolve_conv_impl("auto") == ("matmul" if jax.default_backend() == "cpu" else "xla")
-    assert resolve_conv_impl("xla") == "xla" and resolve_conv_impl("matmul") == "matmul"
 
 
 def test_temporal_unet_matmul_path_has_the_same_parameters_and_output():

@@ -55,10 +55,10 @@ class FineConfig:
     cond_heads: int = 4
     stop_feature_gradient: bool = True
     dtype: str = "float32"  # activations: "float32" or "bfloat16" (parameters stay float32)
-    # How the temporal U-Net's convolutions are computed: "xla" (XLA's convolution), "matmul" (one matrix product
-    # over shifted copies each; the same parameters and function) or "auto" (matmul on the CPU, where it is
-    # faster, xla elsewhere; ``nn.unet1d.resolve_conv_impl``). Speed only.
-    conv_impl: str = "auto"
+    # How the temporal U-Net's convolutions are computed: "xla" (XLA's convolution) or "matmul" (one matrix product
+    # over shifted copies each; the same parameters and function, ``nn.unet1d``). Speed only: on the CPU "matmul"
+    # ran the full-size sampler 1.7x faster but compiles more slowly (BENCHMARKS.md).
+    conv_impl: str = "xla"
     # Output parameterisation. 0: the network's output is x0 (the original). K > 0: x0 = c_skip(k) x_k +
     # c_out(k) F (EDM-style preconditioning over the K-step cosine schedule, see :func:`skip_coefficients`), so
     # that at low noise x0 follows x_k by construction. A directly parameterised model trained briefly learns

@@ -8,8 +8,9 @@ Two down- and two up-samplings for ``dim_mults=(2, 4, 8)``: H must be divisible 
 ``conv_impl="matmul"`` computes every convolution as one matrix product over the k shifted copies of its input
 (:func:`conv1d_as_matmul`) instead of XLA's convolution; the parameters and the function are the same (tests:
 ``test_nn_unet1d.py``), only the kernels XLA emits differ, so which is faster is a benchmark question
-(``bench_sampling.py --conv-impl``), not a modelling one. "auto" (the default) takes the matmul form on the CPU,
-where it was measured faster, and XLA's convolution elsewhere.
+(``bench_sampling.py --conv-impl``), not a modelling one. On the CPU the matmul form ran the full-size guided
+sampler 1.7x faster, but compiles more slowly, so tiny, compile-bound runs (the tests) get slower; the default
+stays XLA's convolution (BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -22,17 +23,13 @@ import jax.numpy as jnp
 import numpy as np
 
 Array = jax.Array
-CONV_IMPLS = ("auto", "xla", "matmul")
+CONV_IMPLS = ("xla", "matmul")
 
 
-def resolve_conv_impl(conv_impl: str) -> str:
-    """"auto" -> "matmul" on the CPU (1.7x faster for the whole guided sampler there: 81 s against 137 s for
-    one full-size observation, experiments/README.md), "xla" elsewhere (the measured GPU figures); others as given.
-    """
+def check_conv_impl(conv_impl: str) -> str:
+    """Checks a ``conv_impl`` name ("xla" or "matmul") and returns it."""
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"conv_impl must be one of {CONV_IMPLS}; got {conv_impl!r}")
-    if conv_impl == "auto":
-        return "matmul" if jax.default_backend() == "cpu" else "xla"
     return conv_impl
 
 
@@ -125,7 +122,7 @@ def sinusoidal_embedding(t: Array, dim: int, max_period: float = 10000.0) -> Arr
 
 def _conv_fn(conv_impl: str):
     """The ``conv_general_dilated`` that ``nn.Conv`` gets: None (XLA's convolution) or the matmul form."""
-    return conv1d_as_matmul if resolve_conv_impl(conv_impl) == "matmul" else None
+    return conv1d_as_matmul if check_conv_impl(conv_impl) == "matmul" else None
 
 
 class Conv1dBlock(nn.Module):
@@ -175,14 +172,14 @@ class TemporalUNet(nn.Module):
     kernel_size: int = 5
     groups: int = 8
     dtype: jnp.dtype = jnp.float32
-    conv_impl: str = "auto"  # "auto" | "xla" | "matmul" (module docstring)
+    conv_impl: str = "xla"  # "xla" | "matmul" (module docstring)
 
     @nn.compact
     def __call__(self, x: Array, cond: Array) -> Array:
         dims = [self.base_features * m for m in self.dim_mults]
         x = x.astype(self.dtype)
         cond = cond.astype(self.dtype)
-        impl = resolve_conv_impl(self.conv_impl)
+        impl = check_conv_impl(self.conv_impl)
         conv = _conv_fn(impl)
         block = lambda f: ResidualTemporalBlock(f, self.kernel_size, self.groups, self.dtype, impl)  # noqa: E731
         skips = []
