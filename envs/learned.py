@@ -31,21 +31,32 @@ from envs.policies import register_policy
 from envs.scene import SEG_PART
 
 CHECKPOINT_ENV = "VIDBOT_CHECKPOINT"
+CONV_IMPL_ENV = "VIDBOT_CONV_IMPL"  # optional FineConfig.conv_impl override ("xla" | "matmul"; speed only)
 _LOCK = threading.Lock()
 _RELEASES: dict = {}
 _HANDS: dict = {}
 
 
 def load_model(path: str | None = None):
-    """-> (AffordanceConfig, AffordanceParams, manifest) of a release folder (cached per path)."""
+    """-> (AffordanceConfig, AffordanceParams, manifest) of a release folder (cached per path), with the fine
+    model's ``conv_impl`` taken from ``$VIDBOT_CONV_IMPL`` where set."""
     from vidbot_jax import pretrained
+    from vidbot_jax.nn.unet1d import check_conv_impl
 
     path = path or os.environ.get(CHECKPOINT_ENV) or str(pretrained.default_release_dir())
     with _LOCK:
         if path not in _RELEASES:
             cfg, params, manifest = pretrained.load_release(path)
             _RELEASES[path] = (cfg, jax.device_put(params), manifest)
-        return _RELEASES[path]
+        cfg, params, manifest = _RELEASES[path]
+    impl = os.environ.get(CONV_IMPL_ENV)
+    if impl:
+        try:
+            check_conv_impl(impl)
+        except ValueError as e:
+            raise ValueError(f"${CONV_IMPL_ENV}: {e}") from None
+        cfg = dataclasses.replace(cfg, fine=dataclasses.replace(cfg.fine, conv_impl=impl))
+    return cfg, params, manifest
 
 
 def hand_points(gripper: str, n: int) -> np.ndarray:

@@ -26,7 +26,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from benchmark import add_common_args, collect_all, execute_all, protocol_config  # noqa: E402
+from benchmark import add_common_args, apply_model_args, collect_all, execute_all, protocol_config  # noqa: E402
 
 from envs.protocol import ABLATION_POLICIES, ABLATION_TASKS  # noqa: E402
 
@@ -37,8 +37,7 @@ def main(argv=None) -> dict:
     add_common_args(ap, ",".join(ABLATION_TASKS))
     ap.add_argument("--out-dir", default="results/ablation", help="'' to write nothing")
     args = ap.parse_args(argv)
-    if args.checkpoint:
-        os.environ["VIDBOT_CHECKPOINT"] = args.checkpoint
+    apply_model_args(args)
 
     from envs.executor import ExecConfig
     from envs.protocol import (

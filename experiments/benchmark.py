@@ -47,12 +47,26 @@ def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
     ap.add_argument("--devices", type=int, default=0,
                     help="MJX: split the rollouts over this many local devices (0: all visible; 1: one device)")
     ap.add_argument("--checkpoint", default=None, help="release folder for learned policies")
+    ap.add_argument("--conv-impl", default=None, choices=("xla", "matmul"),
+                    help="learned policies: how the fine model's U-Net computes its convolutions (FineConfig."
+                         "conv_impl; default the release's, xla). matmul: the same function, 1.7x faster sampling "
+                         "on the CPU for long runs, slower to compile (BENCHMARKS.md)")
+
+
+def apply_model_args(args) -> None:
+    """--checkpoint / --conv-impl -> $VIDBOT_CHECKPOINT / $VIDBOT_CONV_IMPL, which the learned policies read
+    (``envs.learned.load_model``), also in the worker threads that collect trials."""
+    if args.checkpoint:
+        os.environ["VIDBOT_CHECKPOINT"] = args.checkpoint
+    if args.conv_impl:
+        os.environ["VIDBOT_CONV_IMPL"] = args.conv_impl
 
 
 def protocol_config(args) -> dict:
     from envs.protocol import INSTANCE_STRIDE
 
     return {"tasks": args.tasks, "gripper": args.gripper, "backend": args.backend, "seed": args.seed,
+            "conv_impl": os.environ.get("VIDBOT_CONV_IMPL"),
             "render": not args.no_render, "chunk": args.chunk, "devices": len(sweep_devices(args)),
             "paper": {"trials": args.trials, "views": args.views},
             "extended": {"views_per_task": args.views_per_task, "instances": args.instances,
@@ -109,8 +123,7 @@ def main(argv=None) -> dict:
     add_common_args(ap, "all")
     ap.add_argument("--out-dir", default="results/benchmark", help="'' to write nothing")
     args = ap.parse_args(argv)
-    if args.checkpoint:
-        os.environ["VIDBOT_CHECKPOINT"] = args.checkpoint
+    apply_model_args(args)
 
     from envs.executor import ExecConfig
     from envs.protocol import (

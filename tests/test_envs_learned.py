@@ -98,3 +98,17 @@ def _predict_args(rel, cfg, ob):
     cfg_, params, weights = learned._model_for(ob.instruction, rel, cfg, "full")
     obs = learned.model_observation(ob, cfg_.goal)
     return params, obs, learned.hand_points("franka", cfg_.hand_points), jax.random.PRNGKey(0), weights, cfg_
+
+
+def test_conv_impl_env_overrides_the_release_fine_config_and_rejects_unknown_names(tmp_path, monkeypatch):
+    from test_infer import make_tiny_release
+
+    rel = str(make_tiny_release(tmp_path / "release"))
+    monkeypatch.delenv(learned.CONV_IMPL_ENV, raising=False)
+    assert learned.load_model(rel)[0].fine.conv_impl == "xla"
+    monkeypatch.setenv(learned.CONV_IMPL_ENV, "matmul")
+    cfg, params, _ = learned.load_model(rel)
+    assert cfg.fine.conv_impl == "matmul" and cfg.goal == learned.load_model(rel)[0].goal
+    monkeypatch.setenv(learned.CONV_IMPL_ENV, "cudnn")
+    with pytest.raises(ValueError, match="VIDBOT_CONV_IMPL.*conv_impl must be one of"):
+        learned.load_model(rel)
