@@ -49,9 +49,10 @@ def test_conv1d_as_matmul_rejects_what_it_does_not_compute():
 
 
 def test_temporal_unet_matmul_path_has_the_same_parameters_and_output():
-    x = jnp.asarray(RNG.normal(size=(4, 16, 7)), jnp.float32)
-    cond = jnp.asarray(RNG.normal(size=(4, 12)), jnp.float32)
-    kw = dict(out_features=3, base_features=8, dim_mults=(1, 2, 4))
+    x = jnp.asarray(RNG.normal(size=(2, 8, 5)), jnp.float32)
+    cond = jnp.asarray(RNG.normal(size=(2, 6)), jnp.float32)
+    # Two levels: strided down-convolutions, a transposed up-convolution, 1x1 skips and the output head.
+    kw = dict(out_features=3, base_features=4, dim_mults=(1, 2), groups=2)
     ref, fast = TemporalUNet(**kw, conv_impl="xla"), TemporalUNet(**kw, conv_impl="matmul")
     params = jax.jit(ref.init)(jax.random.PRNGKey(1), x, cond)
     params_fast = jax.jit(fast.init)(jax.random.PRNGKey(1), x, cond)
