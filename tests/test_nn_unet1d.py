@@ -47,7 +47,6 @@ def test_conv1d_as_matmul_rejects_what_it_does_not_compute():
         TemporalUNet(conv_impl="cudnn").init(jax.random.PRNGKey(0), jnp.zeros((1, 8, 3)), jnp.zeros((1, 4)))
 
 
-
 def test_temporal_unet_matmul_path_has_the_same_parameters_and_output():
     x = jnp.asarray(RNG.normal(size=(2, 8, 5)), jnp.float32)
     cond = jnp.asarray(RNG.normal(size=(2, 6)), jnp.float32)

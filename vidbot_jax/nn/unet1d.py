@@ -179,8 +179,8 @@ class TemporalUNet(nn.Module):
         dims = [self.base_features * m for m in self.dim_mults]
         x = x.astype(self.dtype)
         cond = cond.astype(self.dtype)
-        impl = check_conv_impl(self.conv_impl)
-        conv = _conv_fn(impl)
+        impl = self.conv_impl
+        conv = _conv_fn(impl)  # checks the name
         block = lambda f: ResidualTemporalBlock(f, self.kernel_size, self.groups, self.dtype, impl)  # noqa: E731
         skips = []
         for i, f in enumerate(dims):
