@@ -179,9 +179,8 @@ class TemporalUNet(nn.Module):
         dims = [self.base_features * m for m in self.dim_mults]
         x = x.astype(self.dtype)
         cond = cond.astype(self.dtype)
-        impl = self.conv_impl
-        conv = _conv_fn(impl)  # checks the name
-        block = lambda f: ResidualTemporalBlock(f, self.kernel_size, self.groups, self.dtype, impl)  # noqa: E731
+        conv = _conv_fn(self.conv_impl)  # checks the name
+        block = lambda f: ResidualTemporalBlock(f, self.kernel_size, self.groups, self.dtype, self.conv_impl)  # noqa: E731
         skips = []
         for i, f in enumerate(dims):
             x = block(f)(x, cond)
@@ -192,12 +191,12 @@ class TemporalUNet(nn.Module):
         x = block(dims[-1])(x, cond)
         x = block(dims[-1])(x, cond)
         for j, (i, f) in enumerate(reversed(list(enumerate(dims[:-1])))):
-            if impl == "matmul":  # named as nn.ConvTranspose would be: the same parameter tree
+            if self.conv_impl == "matmul":  # named as nn.ConvTranspose would be: the same parameter tree
                 x = ConvTranspose1d(f, 4, strides=2, padding="SAME", dtype=self.dtype, name=f"ConvTranspose_{j}")(x)
             else:
                 x = nn.ConvTranspose(f, (4,), strides=(2,), padding="SAME", dtype=self.dtype)(x)
             x = jnp.concatenate([x, skips[i]], axis=-1)
             x = block(f)(x, cond)
             x = block(f)(x, cond)
-        x = Conv1dBlock(self.base_features, self.kernel_size, self.groups, self.dtype, impl)(x)
+        x = Conv1dBlock(self.base_features, self.kernel_size, self.groups, self.dtype, self.conv_impl)(x)
         return nn.Conv(self.out_features, (1,), dtype=jnp.float32, conv_general_dilated=conv)(x).astype(jnp.float32)
