@@ -27,7 +27,7 @@ Per task that is ``instances * views_per_task * trajectories`` trials (5 x 20 x 
 Intervals: ``summarize_with_intervals`` gives 95% Wilson score intervals. They treat trials as independent
 Bernoulli draws; trials of one view (and of one instance) are correlated, so the intervals are optimistic,
 most so for the "top-k of one draw" trials of the extended protocol. Read them as a lower bound on the
-uncertainty.
+uncertainty. ``experiments/pool_runs.py`` pools runs over disjoint instance seeds into one summary.
 """
 
 from __future__ import annotations
@@ -354,7 +354,31 @@ def _task_order(tid: str) -> tuple:
 
 
 def summarize_with_intervals(trials: list[Trial], results: list[dict], z: float = 1.96) -> dict:
-    """Per-task and overall rates with Wilson intervals (fractions in [0, 1]).
+    """Per-task and overall rates with Wilson intervals (fractions in [0, 1]) of trials and their results.
+
+    ``summarize_records`` of the trials' tasks, scenes and views with their results; see there for the keys.
+    """
+    if len(trials) != len(results):
+        raise ValueError(f"{len(trials)} trials but {len(results)} results")
+    records = []
+    for t, r in zip(trials, results, strict=True):
+        row = {"task_id": t.task_id, "scene_seed": t.instance.seed, "view": t.view}
+        if isinstance(t, ExtendedTrial):
+            row.update(instance_seed=t.instance_seed, view_index=t.view_index)
+        records.append({**row, **r})
+    return summarize_records(records, z)
+
+
+def _record_cluster(r: dict) -> tuple[int, int]:
+    """(instance seed, view) of a trial record: the extended protocol's, else the paper protocol's scene/view."""
+    return int(r.get("instance_seed", r["scene_seed"])), int(r.get("view_index", r["view"]))
+
+
+def summarize_records(records: list[dict], z: float = 1.96) -> dict:
+    """Per-task and overall rates with Wilson intervals (fractions in [0, 1]) of trial records.
+
+    ``records``: rows of ``trial_records`` (as stored in a benchmark's metrics.json), each with task_id,
+    scene_seed, view, success, collision, slip, attached, dof_final (and, extended, instance_seed, view_index).
 
     Returns {"tasks": {task_id: {"n", "successes", "success_rate", "success_ci", "collision_rate",
     "collision_ci", "slip_rate", "slip_ci", "attach_rate", "dof_final_mean", "instances", "views"}},
@@ -362,21 +386,19 @@ def summarize_with_intervals(trials: list[Trial], results: list[dict], z: float 
     interval of all trials pooled; equals the mean's when every task has the same n), "pooled_success",
     "collision_rate", "slip_rate", "z"}.
     """
-    if len(trials) != len(results):
-        raise ValueError(f"{len(trials)} trials but {len(results)} results")
-    if not trials:
+    if not records:
         raise ValueError("no trials to summarize")
     per: dict[str, dict] = {}
-    for t, r in zip(trials, results, strict=True):
-        p = per.setdefault(t.task_id, {"n": 0, "success": 0, "collision": 0, "slip": 0, "attached": 0, "dof": [],
-                                       "inst": set(), "views": set()})
+    for r in records:
+        p = per.setdefault(r["task_id"], {"n": 0, "success": 0, "collision": 0, "slip": 0, "attached": 0,
+                                          "dof": [], "inst": set(), "views": set()})
         p["n"] += 1
         for k in ("success", "collision", "slip", "attached"):
             p[k] += int(bool(r[k]))
         p["dof"].append(float(r["dof_final"]))
-        iseed = getattr(t, "instance_seed", t.instance.seed)
-        p["inst"].add(iseed)
-        p["views"].add((iseed, getattr(t, "view_index", t.view)))
+        cluster = _record_cluster(r)
+        p["inst"].add(cluster[0])
+        p["views"].add(cluster)
     tasks = {}
     for tid in sorted(per, key=_task_order):
         p = per[tid]

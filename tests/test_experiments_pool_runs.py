@@ -1,0 +1,61 @@
+"""experiments/pool_runs.py: extended-protocol runs over disjoint scenes -> one summary; overlaps refused."""
+
+import json
+import os
+import sys
+
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    """Two oracle runs of the extended protocol on T06 with seeds 0 and 1 (disjoint instances)."""
+    import benchmark
+
+    base = tmp_path_factory.mktemp("ext")
+    dirs = []
+    for seed in (0, 1):
+        out = benchmark.main(["--policy", "oracle", "--protocol", "extended", "--tasks", "T06", "--instances", "1",
+                              "--views-per-task", "2", "--trajectories", "1", "--seed", str(seed), "--backend",
+                              "cpu", "--no-render", "--out-dir", str(base / f"s{seed}")])
+        dirs.append(out["out_dir"])
+    return base, dirs
+
+
+def test_pooled_summary_counts_every_trial_once(two_runs):
+    import pool_runs
+
+    from envs.protocol import summarize_records
+
+    base, dirs = two_runs
+    res = pool_runs.main(dirs + ["--out-dir", str(base / "pooled")])
+    s = res["protocols"]["extended"]
+    t06 = s["tasks"]["T06"]
+    assert s["n"] == 4 and t06["instances"] == 2 and t06["views"] == 4
+    assert s["successes"] == 4 and t06["views_with_success"] == 4  # the oracle opens every drawer
+    runs = [pool_runs.load_metrics(d) for d in dirs]
+    records = runs[0]["trials"]["extended"] + runs[1]["trials"]["extended"]
+    assert s["mean_success_ci"] == summarize_records(records)["mean_success_ci"]
+    md = (base / "pooled").glob("*/table.md")
+    text = next(md).read_text()
+    assert "2 runs pooled (4 trials)" in text and "T06 4/4" in text
+    stored = json.loads(next((base / "pooled").glob("*/metrics.json")).read_text())
+    assert len(stored["trials"]["extended"]) == 4 and stored["config"]["sources"] == dirs
+
+
+def test_overlapping_or_mismatched_runs_are_refused(two_runs):
+    import pool_runs
+
+    base, dirs = two_runs
+    with pytest.raises(ValueError, match="is in both"):
+        pool_runs.main([dirs[0], dirs[0], "--out-dir", ""])
+    other = pool_runs.load_metrics(dirs[1])
+    other["config"]["gripper"] = "robotiq"
+    with pytest.raises(ValueError, match="'gripper'"):
+        pool_runs.pool([pool_runs.load_metrics(dirs[0]), other], "extended")
+    with pytest.raises(ValueError, match="no 'paper' trials"):
+        pool_runs.pool([pool_runs.load_metrics(dirs[0])], "paper")
+    with pytest.raises(FileNotFoundError, match="no benchmark metrics"):
+        pool_runs.main([str(base / "missing"), "--out-dir", ""])
