@@ -369,7 +369,7 @@ def summarize_with_intervals(trials: list[Trial], results: list[dict], z: float 
     return summarize_records(records, z)
 
 
-def _record_cluster(r: dict) -> tuple[int, int]:
+def record_view(r: dict) -> tuple[int, int]:
     """(instance seed, view) of a trial record: the extended protocol's, else the paper protocol's scene/view."""
     return int(r.get("instance_seed", r["scene_seed"])), int(r.get("view_index", r["view"]))
 
@@ -396,7 +396,7 @@ def summarize_records(records: list[dict], z: float = 1.96) -> dict:
         for k in ("success", "collision", "slip", "attached"):
             p[k] += int(bool(r[k]))
         p["dof"].append(float(r["dof_final"]))
-        cluster = _record_cluster(r)
+        cluster = record_view(r)
         p["inst"].add(cluster[0])
         p["views"].add(cluster)
     tasks = {}

@@ -82,9 +82,11 @@ def pool(runs: list[dict], protocol: str, sources: list[str] | None = None) -> d
 
 def views_with_success(records: list[dict]) -> dict[str, int]:
     """{task_id: how many of its (scene, view) pairs have at least one successful trial}."""
+    from envs.protocol import record_view
+
     hit: dict[str, dict[tuple, bool]] = {}
     for r in records:
-        view = (r.get("instance_seed", r["scene_seed"]), r.get("view_index", r["view"]))
+        view = record_view(r)
         views = hit.setdefault(r["task_id"], {})
         views[view] = views.get(view, False) or bool(r["success"])
     return {tid: sum(views.values()) for tid, views in hit.items()}
