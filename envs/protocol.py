@@ -360,13 +360,15 @@ def summarize_with_intervals(trials: list[Trial], results: list[dict], z: float 
     """
     if len(trials) != len(results):
         raise ValueError(f"{len(trials)} trials but {len(results)} results")
-    records = []
-    for t, r in zip(trials, results, strict=True):
-        row = {"task_id": t.task_id, "scene_seed": t.instance.seed, "view": t.view}
-        if isinstance(t, ExtendedTrial):
-            row.update(instance_seed=t.instance_seed, view_index=t.view_index)
-        records.append({**row, **r})
-    return summarize_records(records, z)
+    return summarize_records([{**trial_place(t), **r} for t, r in zip(trials, results, strict=True)], z)
+
+
+def trial_place(t: Trial) -> dict:
+    """Where a trial was taken: task_id, scene_seed, view (and, extended, instance_seed, view_index)."""
+    place = {"task_id": t.task_id, "view": t.view, "scene_seed": t.instance.seed}
+    if isinstance(t, ExtendedTrial):
+        place.update(instance_seed=t.instance_seed, view_index=t.view_index)
+    return place
 
 
 def record_view(r: dict) -> tuple[int, int]:
@@ -426,10 +428,10 @@ def trial_records(trials: list[Trial], results: list[dict]) -> list[dict]:
     """JSON rows (every seed / key / camera, and the rollout's scores) of trials and their results."""
     rows = []
     for t, r in zip(trials, results, strict=True):
-        row = {"task_id": t.task_id, "view": t.view, "trial": t.trial, "key": t.key, "scene_seed": t.instance.seed}
+        row = {**trial_place(t), "trial": t.trial, "key": t.key}
         if isinstance(t, ExtendedTrial):
-            row.update(instance_index=t.instance_index, instance_seed=t.instance_seed, view_index=t.view_index,
-                       rank=t.rank, camera=t.camera, view_rng=t.view_rng, view_attempts=t.view_attempts)
+            row.update(instance_index=t.instance_index, rank=t.rank, camera=t.camera, view_rng=t.view_rng,
+                       view_attempts=t.view_attempts)
         row.update(r)
         rows.append(row)
     return rows
