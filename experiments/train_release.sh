@@ -25,6 +25,7 @@
 #       INIT_FROM) when the release is packed (e.g. MODELS="goal fine" INIT_FROM=assets/checkpoints to fine-tune
 #       on new labels the two models that depend on the trajectory labels)
 #   INPAINT (cv2)   the hand-less observation frame: cv2 (cv2.inpaint) | clean (the hand-less render; README)
+#   MIN_HAND_FRACTION (0.5)   the quality filter's least share of frames with the hand found (1: every frame)
 #   X0_SKIP (1)   train the fine model with the preconditioned output (vidbot train fine --x0-skip; the release's)
 #   VAL_FRACTION (0.05) VAL_EVERY (500)   hold out every 20th clip and score goal/contact/fine on them every 500
 #       steps; the release packs each run's best-scoring parameters (params_best/; 0: no hold-out, the last EMA).
@@ -115,7 +116,7 @@ train_all() {  # out-root budget: the three trainings concurrently on the one GP
 t0=$(date +%s)
 $VIDBOT build-dataset --out-dir "$DATA" --num-clips "$CLIPS" --workers "$WORKERS" --seed "$SEED" --source demos \
   --frames "$FRAMES" --height 256 --width 448 --colmap-first-octave 0 --colmap-features 1024 --pycolmap-fraction "${PYCOLMAP_FRACTION:-0.05}" \
-  --label-trajectory "${LABEL_TRAJECTORY:-hand}" --inpaint "${INPAINT:-cv2}" \
+  --label-trajectory "${LABEL_TRAJECTORY:-hand}" --inpaint "${INPAINT:-cv2}" --min-hand-fraction "${MIN_HAND_FRACTION:-0.5}" \
   --time-budget-s "$BUILD_BUDGET" > "$OUT_ROOT/build.log" 2>&1 & pb=$!
 if [ "$WARM_COMPILE" = "1" ]; then
   # The compiled step depends on the shapes and configs only (not on the data), so one shard is enough.
@@ -165,4 +166,4 @@ release_args=()
 for m in $MODELS; do release_args+=("--$m" "$OUT_ROOT/$m"); done
 if [ -n "$BASE_RELEASE" ]; then release_args+=(--base-release "$BASE_RELEASE"); fi
 $PYTHON experiments/make_release.py "${release_args[@]}" --out "$OUT_ROOT/release" --dataset "$DATA" \
-  --note "experiments/train_release.sh CLIPS=$CLIPS FRAMES=$FRAMES SEED=$SEED INIT_FROM=${INIT_FROM:-} MODELS=$MODELS LABEL_TRAJECTORY=${LABEL_TRAJECTORY:-hand}"
+  --note "experiments/train_release.sh CLIPS=$CLIPS FRAMES=$FRAMES SEED=$SEED INIT_FROM=${INIT_FROM:-} MODELS=$MODELS LABEL_TRAJECTORY=${LABEL_TRAJECTORY:-hand} MIN_HAND_FRACTION=${MIN_HAND_FRACTION:-0.5}"

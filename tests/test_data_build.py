@@ -136,3 +136,30 @@ def test_label_trajectory_is_recorded_and_an_older_dataset_json_still_resumes(tm
         assert "label_trajectory" in str(e)
     else:
         raise AssertionError("an unknown label_trajectory was accepted")
+
+
+def test_min_hand_fraction_filters_a_clip_that_loses_the_hand():
+    # clip 4 of a one-task demos build (T06, root seed 0): the hand centre is missing in 1 of its 24 frames
+    # (found by `experiments/label_execution.py --pipeline`); the default filter keeps it, 1.0 rejects it
+    from vidbot_jax.extraction import pipeline
+
+    opts = {"num_frames": 24, "height": 192, "width": 336, "tasks": ["T06"]}
+    cfg = build.BuildConfig(num_clips=10, seed=0, source="demos", source_options=opts, pycolmap_fraction=0.0)
+    strict = build.BuildConfig(**{**cfg.to_json(), "min_hand_fraction": 1.0, "inject_faults": {}})
+    assert build._extraction_config(strict).quality.min_hand_fraction == 1.0
+    prep = build.prepare_clip(4, cfg)
+    assert prep["status"] == "prepared", prep
+    ecfg = build._extraction_config(cfg)
+    out = pipeline.optimize(build.unpack_inputs(prep), ecfg.scale, ecfg.refine)
+    kept = build.finalize_clip(prep, out, cfg)
+    assert kept["status"] == "ok"
+    assert 0.5 <= kept["meta"]["quality"]["hand_frame_fraction"] < 1.0
+    rejected = build.finalize_clip(prep, out, strict)
+    assert rejected["status"] == "skip" and rejected["reason"] == "filtered:few_hand_frames", rejected
+    for bad in (-0.1, 1.5):
+        try:
+            build.BuildConfig(num_clips=1, min_hand_fraction=bad)
+        except ValueError as e:
+            assert "min_hand_fraction" in str(e)
+        else:
+            raise AssertionError(f"min_hand_fraction={bad} was accepted")

@@ -312,6 +312,8 @@ def build_dataset(
     inpaint: str = typer.Option("cv2", help="The hand-less observation frame: cv2 (cv2.inpaint over the hand: "
                                             "single-image, leaves a smooth patch at the contact) | clean (the "
                                             "hand-less render, a stand-in for the paper's video inpainting)."),
+    min_hand_fraction: float = typer.Option(0.5, help="Quality filter: reject clips whose hand centre was found in "
+                                                      "fewer of the frames (1.0: the hand in every frame)."),
 ) -> None:
     """Build a training dataset from human-hand demonstrations (parallel, progress bar, resumable)."""
     from vidbot_jax.data.build import build_dataset_main
@@ -323,7 +325,7 @@ def build_dataset(
                                     batch_size=batch_size, shard_size=shard_size, colmap_features=colmap_features,
                                     colmap_first_octave=colmap_first_octave, refine_iterations=refine_iterations,
                                     time_budget_s=time_budget_s, label_trajectory=label_trajectory,
-                                    inpaint=inpaint)
+                                    inpaint=inpaint, min_hand_fraction=min_hand_fraction)
     except ValueError as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e

@@ -67,6 +67,9 @@ class BuildConfig:
       refine_iterations: eq. 2 Adam iterations.
       label_trajectory: ``LabelConfig.trajectory_source``: "hand" (the hand centre's path, the original) or
         "part" (the held part point's path under the part's tracked motion).
+      min_hand_fraction: ``QualityConfig.min_hand_fraction``: the filter rejects a clip whose hand centre was
+        found in fewer of its frames (``few_hand_frames``). 0.5 by default; 1.0 keeps only clips with the hand in
+        every frame, whose labels deviate less from the grasp point's path (experiments/README.md, 27th session).
       inject_faults: {clip index: fault} to exercise the skip path (tests): one of ``FAULTS``.
     """
 
@@ -82,6 +85,7 @@ class BuildConfig:
     colmap_first_octave: int = -1
     refine_iterations: int = 100
     label_trajectory: str = "hand"
+    min_hand_fraction: float = 0.5
     inject_faults: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
@@ -91,6 +95,9 @@ class BuildConfig:
             raise ValueError(f"inpaint must be 'cv2' or 'clean'; got {self.inpaint!r}")
         if self.label_trajectory not in TRAJECTORY_SOURCES:
             raise ValueError(f"label_trajectory must be one of {TRAJECTORY_SOURCES}; got {self.label_trajectory!r}")
+        if not 0.0 <= self.min_hand_fraction <= 1.0:
+            raise ValueError(f"min_hand_fraction must be in [0, 1] (a fraction of the clip's frames); "
+                             f"got {self.min_hand_fraction!r}")
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -144,10 +151,12 @@ def _object_box(mask: np.ndarray) -> np.ndarray:
 def _extraction_config(cfg: BuildConfig):
     from vidbot_jax.extraction import pipeline
     from vidbot_jax.extraction.labels import LabelConfig
+    from vidbot_jax.extraction.quality import QualityConfig
     from vidbot_jax.extraction.refine import RefineConfig
 
     return pipeline.ExtractionConfig(refine=RefineConfig(iterations=cfg.refine_iterations),
-                                     labels=LabelConfig(trajectory_source=cfg.label_trajectory))
+                                     labels=LabelConfig(trajectory_source=cfg.label_trajectory),
+                                     quality=QualityConfig(min_hand_fraction=cfg.min_hand_fraction))
 
 
 def _num_frames(cfg: BuildConfig) -> int | None:
@@ -586,7 +595,7 @@ def build_dataset_main(out_dir: str, num_clips: int, workers: int = 0, shard_siz
                        source_options: dict | None = None, progress: bool = True, optimizer: str = "auto",
                        batch_size: int = 64, refine_iterations: int = 100, colmap_features: int = 1024,
                        colmap_first_octave: int = -1, time_budget_s: float | None = None,
-                       label_trajectory: str = "hand") -> dict[str, Any]:
+                       label_trajectory: str = "hand", min_hand_fraction: float = 0.5) -> dict[str, Any]:
     """Entry point of ``vidbot build-dataset`` (see the module docstring). Returns the report dict.
 
     ``frames`` / ``height`` / ``width`` go into the source options (clip length and image size).
@@ -602,6 +611,7 @@ def build_dataset_main(out_dir: str, num_clips: int, workers: int = 0, shard_siz
                       shard_size=int(shard_size), pycolmap_fraction=float(pycolmap_fraction),
                       depth_scale_sigma=float(depth_scale_sigma), inpaint=inpaint,
                       refine_iterations=int(refine_iterations), colmap_features=int(colmap_features),
-                      colmap_first_octave=int(colmap_first_octave), label_trajectory=label_trajectory)
+                      colmap_first_octave=int(colmap_first_octave), label_trajectory=label_trajectory,
+                      min_hand_fraction=float(min_hand_fraction))
     return build_dataset(out_dir, cfg, workers=workers, progress=progress, optimizer=optimizer,
                          batch_size=batch_size, time_budget_s=time_budget_s)
