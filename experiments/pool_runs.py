@@ -41,10 +41,10 @@ def load_metrics(path: str) -> dict:
 
 
 def trial_identity(record: dict, protocol: str) -> tuple:
-    """What makes a trial itself: task, scene, view and trial (paper) or rank (extended)."""
-    if protocol == "extended":
-        return record["task_id"], record["instance_seed"], record["view_index"], record["rank"]
-    return record["task_id"], record["scene_seed"], record["view"], record["trial"]
+    """What makes a trial itself: task, scene and view (``record_view``), and trial (paper) or rank (extended)."""
+    from envs.protocol import record_view
+
+    return record["task_id"], *record_view(record), record["rank" if protocol == "extended" else "trial"]
 
 
 def pool(runs: list[dict], protocol: str, sources: list[str] | None = None) -> dict:
