@@ -67,6 +67,11 @@ def main() -> None:
     ap.add_argument("--skip-throughput", action="store_true", help="latency only (no 195-observation pass)")
     ap.add_argument("--small", action="store_true")
     args = ap.parse_args()
+    t_start = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        # stderr, so a run killed by its time limit still shows how far it got
+        print(f"[bench_sampling {time.perf_counter() - t_start:7.1f} s] {msg}", file=sys.stderr, flush=True)
 
     if args.small:
         cfg = fine.FineConfig(horizon=16, tsdf_resolution=8, feature_dim=8, tsdf_unet_features=(8, 16), unet_base=8,
@@ -79,6 +84,7 @@ def main() -> None:
         n, steps, res_guide, n_hand, h, w = 40, 100, 128, 2048, 256, 448
     K = geometry.intrinsics_from_fovy(60.0, h, w)
     rng = np.random.default_rng(0)
+    progress(f"building {args.chunk} observations")
     obs = [build_observation(rng, K, h, w, cfg.tsdf_resolution, res_guide, n_hand) for _ in range(args.chunk)]
     stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
     net_vol, scene, contact, goal = stack([o[0] for o in obs]), stack([o[1] for o in obs]), \
@@ -118,10 +124,12 @@ def main() -> None:
                      sl(goal), sl(contact) + 0.001 * i, jax.tree.map(sl, scene), keys)
 
     res = {}
+    progress("inputs ready")
     for bsz, label in ((1, "single"),) + (() if args.skip_throughput else ((b, "chunk"),)):
         t0 = time.perf_counter()
         jax.block_until_ready(call(0, bsz))
         compile_s = time.perf_counter() - t0
+        progress(f"{label}: first call (compile + run) {compile_s:.1f} s")
         size = infer._cache_size()
         ts = []
         for i in range(args.repeats):
@@ -133,6 +141,7 @@ def main() -> None:
                       "first_call_s": compile_s, "recompiled_on_new_inputs": infer._cache_size() != size,
                       "final_cost_mean": float(out.total_cost.mean()),
                       "finite": bool(jnp.isfinite(out.trajectories).all())}
+        progress(f"{label}: median {np.median(ts) * 1e3:.1f} ms over {args.repeats} calls")
     if args.profile_dir:
         with jax.profiler.trace(args.profile_dir, create_perfetto_trace=True):
             jax.block_until_ready(call(10_000, 1))

@@ -119,8 +119,17 @@ $VIDBOT build-dataset --out-dir "$DATA" --num-clips "$CLIPS" --workers "$WORKERS
   --label-trajectory "${LABEL_TRAJECTORY:-hand}" --inpaint "${INPAINT:-cv2}" --min-hand-fraction "${MIN_HAND_FRACTION:-0.5}" \
   --time-budget-s "$BUILD_BUDGET" > "$OUT_ROOT/build.log" 2>&1 & pb=$!
 if [ "$WARM_COMPILE" = "1" ]; then
-  # The compiled step depends on the shapes and configs only (not on the data), so one shard is enough.
-  until ls "$DATA"/shards/*.json > /dev/null 2>&1 || ! kill -0 $pb 2> /dev/null; do sleep 2; done
+  # The compiled step depends on the shapes and configs only (not on the data), so a few shards are enough: as
+  # many samples as the largest batch needs after the hold-out (one 32-sample shard failed the fine model's
+  # 64-sample batch, and its real run then spent 145 s of its budget compiling).
+  max_batch=$(( COARSE_BATCH > FINE_BATCH ? COARSE_BATCH : FINE_BATCH ))
+  enough_samples() {
+    $PYTHON -c "import math, sys; from vidbot_jax.data.format import completed_shards
+n = sum(m['num_samples'] for m in completed_shards(sys.argv[1]).values())
+sys.exit(0 if n - math.ceil(n * float(sys.argv[3])) >= int(sys.argv[2]) + 1 else 1)" "$DATA" "$max_batch" "$VAL_FRACTION" \
+      2> /dev/null
+  }
+  until enough_samples || ! kill -0 $pb 2> /dev/null; do sleep 3; done
   mkdir -p "$OUT_ROOT/warm"
   (train_all "$OUT_ROOT/warm" 0 && echo "{\"warm_compile_s\": $(($(date +%s) - t0))}" > "$OUT_ROOT/warm/done.json") &
   pw=$!
