@@ -29,7 +29,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import trace_summary  # noqa: E402
 
 from vidbot_jax import diffusion, fine, geometry, guidance, raycast, tsdf  # noqa: E402
-from vidbot_jax.nn import unet1d  # noqa: E402
+from vidbot_jax.nn import group_norm, unet1d  # noqa: E402
 
 
 def build_observation(rng, K, h, w, res_net, res_guide, n_hand):
@@ -55,6 +55,8 @@ def main() -> None:
     ap.add_argument("--dtype", default="float32")
     ap.add_argument("--conv-impl", default="xla", choices=unet1d.CONV_IMPLS,
                     help="FineConfig.conv_impl: how the U-Net's convolutions are computed")
+    ap.add_argument("--norm-impl", default="flax", choices=group_norm.NORM_IMPLS,
+                    help="FineConfig.norm_impl: how the U-Net's GroupNorms are differentiated")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--guide-wrt", default="noisy")
     ap.add_argument("--collision", default="exact", help="exact | field (precomputed J_collide table)")
@@ -76,11 +78,12 @@ def main() -> None:
     if args.small:
         cfg = fine.FineConfig(horizon=16, tsdf_resolution=8, feature_dim=8, tsdf_unet_features=(8, 16), unet_base=8,
                               unet_mults=(1, 2, 4), object_crop=16, vit_dim=16, vit_depth=1, vit_heads=2, cond_dim=32,
-                              time_dim=8, dtype=args.dtype, conv_impl=args.conv_impl)
+                              time_dim=8, dtype=args.dtype, conv_impl=args.conv_impl,
+                              norm_impl=args.norm_impl)
         n, steps, res_guide, n_hand, h, w = 4, 10, 32, 64, 64, 112
         args.batch, args.chunk = min(args.batch, 4), min(args.chunk, 2)
     else:
-        cfg = fine.FineConfig(dtype=args.dtype, conv_impl=args.conv_impl)
+        cfg = fine.FineConfig(dtype=args.dtype, conv_impl=args.conv_impl, norm_impl=args.norm_impl)
         n, steps, res_guide, n_hand, h, w = 40, 100, 128, 2048, 256, 448
     K = geometry.intrinsics_from_fovy(60.0, h, w)
     rng = np.random.default_rng(0)
@@ -159,7 +162,7 @@ def main() -> None:
     dev = jax.devices()[0]
     print(json.dumps({"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
                       "date": time.strftime("%Y-%m-%d"), "dtype": args.dtype,
-                      "conv_impl": args.conv_impl, "guide_wrt": args.guide_wrt,
+                      "conv_impl": args.conv_impl, "norm_impl": args.norm_impl, "guide_wrt": args.guide_wrt,
                       "collision": args.collision, "unroll": args.unroll, "chunk": b,
                       "xla_flags": os.environ.get("XLA_FLAGS", ""),
                       "num_samples": n, "steps": steps, "horizon": cfg.horizon, "guidance_tsdf": res_guide,

@@ -59,6 +59,9 @@ class FineConfig:
     # over shifted copies each; the same parameters and function, ``nn.unet1d``). Speed only: on the CPU "matmul"
     # ran the full-size sampler 1.7x faster but compiles more slowly (BENCHMARKS.md).
     conv_impl: str = "xla"
+    # How the U-Net's GroupNorms are differentiated: "flax" (autodiff of flax.linen.GroupNorm) or "fused" (the same
+    # forward values and parameters, a closed-form derivative with fewer reductions; ``nn.group_norm``). Speed only.
+    norm_impl: str = "flax"
     # Output parameterisation. 0: the network's output is x0 (the original). K > 0: x0 = c_skip(k) x_k +
     # c_out(k) F (EDM-style preconditioning over the K-step cosine schedule, see :func:`skip_coefficients`), so
     # that at low noise x0 follows x_k by construction. A directly parameterised model trained briefly learns
@@ -128,7 +131,7 @@ class FineModel(nn.Module):
         self.cond_out = nn.Dense(c.cond_dim)
         self.time_mlp = nn.Dense(c.time_dim)
         self.unet = TemporalUNet(out_features=3, base_features=c.unet_base, dim_mults=tuple(c.unet_mults), dtype=dt,
-                                 conv_impl=c.conv_impl)
+                                 conv_impl=c.conv_impl, norm_impl=c.norm_impl)
 
     def _condition(self, obj_feat: Array, text_emb: Array, goal: Array, contact: Array) -> Array:
         c = self.config

@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vidbot_jax.nn.group_norm import GroupNorm, check_norm_impl
+
 Array = jax.Array
 CONV_IMPLS = ("xla", "matmul")
 
@@ -133,12 +135,14 @@ class Conv1dBlock(nn.Module):
     groups: int = 8
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
+    norm_impl: str = "flax"
 
     @nn.compact
     def __call__(self, x: Array, film: Array | None = None) -> Array:
         x = nn.Conv(self.features, (self.kernel_size,), padding="SAME", dtype=self.dtype,
                     conv_general_dilated=_conv_fn(self.conv_impl))(x)
-        x = nn.GroupNorm(num_groups=self.groups, dtype=self.dtype)(x)
+        norm = GroupNorm if check_norm_impl(self.norm_impl) == "fused" else nn.GroupNorm  # same parameter tree
+        x = norm(num_groups=self.groups, dtype=self.dtype)(x)
         if film is not None:
             scale, shift = jnp.split(film, 2, axis=-1)
             x = x * (1.0 + scale[:, None, :]) + shift[:, None, :]
@@ -151,11 +155,13 @@ class ResidualTemporalBlock(nn.Module):
     groups: int = 8
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
+    norm_impl: str = "flax"
 
     @nn.compact
     def __call__(self, x: Array, cond: Array) -> Array:
         film = nn.Dense(2 * self.features, dtype=self.dtype)(mish(cond))
-        block = lambda: Conv1dBlock(self.features, self.kernel_size, self.groups, self.dtype, self.conv_impl)  # noqa: E731
+        block = lambda: Conv1dBlock(self.features, self.kernel_size, self.groups, self.dtype,  # noqa: E731
+                                    self.conv_impl, self.norm_impl)
         h = block()(x)
         h = block()(h, film)
         skip = x if x.shape[-1] == self.features else nn.Conv(
@@ -173,6 +179,7 @@ class TemporalUNet(nn.Module):
     groups: int = 8
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"  # "xla" | "matmul" (module docstring)
+    norm_impl: str = "flax"  # "flax" | "fused" (nn.group_norm: the same function, a hand-written derivative)
 
     @nn.compact
     def __call__(self, x: Array, cond: Array) -> Array:
@@ -180,7 +187,8 @@ class TemporalUNet(nn.Module):
         x = x.astype(self.dtype)
         cond = cond.astype(self.dtype)
         conv = _conv_fn(self.conv_impl)  # checks the name
-        block = lambda f: ResidualTemporalBlock(f, self.kernel_size, self.groups, self.dtype, self.conv_impl)  # noqa: E731
+        block = lambda f: ResidualTemporalBlock(f, self.kernel_size, self.groups, self.dtype,  # noqa: E731
+                                                self.conv_impl, self.norm_impl)
         skips = []
         for i, f in enumerate(dims):
             x = block(f)(x, cond)
@@ -198,5 +206,6 @@ class TemporalUNet(nn.Module):
             x = jnp.concatenate([x, skips[i]], axis=-1)
             x = block(f)(x, cond)
             x = block(f)(x, cond)
-        x = Conv1dBlock(self.base_features, self.kernel_size, self.groups, self.dtype, self.conv_impl)(x)
+        x = Conv1dBlock(self.base_features, self.kernel_size, self.groups, self.dtype, self.conv_impl,
+                        self.norm_impl)(x)
         return nn.Conv(self.out_features, (1,), dtype=jnp.float32, conv_general_dilated=conv)(x).astype(jnp.float32)

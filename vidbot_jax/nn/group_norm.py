@@ -1,0 +1,102 @@
+"""Group normalisation with a hand-written derivative (fewer reductions per backward pass).
+
+``GroupNorm`` has the parameters (``scale``, ``bias``), the auto-name and the forward values of
+``flax.linen.GroupNorm`` with its defaults (statistics in float32 as E[x^2] - E[x]^2, variance clipped at 0,
+``epsilon`` 1e-6), so a checkpoint of either loads into the other. The difference is the derivative: autodiff of
+flax's forward pass differentiates through the mean and the variance separately, six reductions per layer in
+the backward pass; the JVP here is the closed form
+
+    d xhat = r (dx - mean(dx) - xhat mean(xhat dx)),   r = 1 / sqrt(var + eps),
+
+two sibling reductions over the same group, whose transpose (the VJP) is again two. The guided sampler
+differentiates the U-Net at every denoising step (reconstruction guidance), and on the GPU that step is bound by
+its number of small kernels (BENCHMARKS.md, fourth measurement), so this is a speed knob
+(``FineConfig.norm_impl``), not a modelling one. It is a ``custom_jvp``, so ``grad``, ``vjp``, ``jvp`` and
+``vmap`` all compose (tests: ``tests/test_nn_group_norm.py``).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+NORM_IMPLS = ("flax", "fused")
+
+
+def check_norm_impl(norm_impl: str) -> str:
+    """Checks a ``norm_impl`` name ("flax" or "fused") and returns it."""
+    if norm_impl not in NORM_IMPLS:
+        raise ValueError(f"norm_impl must be one of {NORM_IMPLS}; got {norm_impl!r}")
+    return norm_impl
+
+
+def _grouped(x: Array, num_groups: int) -> Array:
+    """(B, ..., C) -> float32 (B, ..., G, C / G)."""
+    return x.astype(jnp.promote_types(x.dtype, jnp.float32)).reshape(x.shape[:-1] + (num_groups, -1))
+
+
+def _group_mean(xg: Array) -> Array:
+    """Mean over every axis but the batch (0) and the group (-2) axes, kept for broadcasting."""
+    axes = tuple(range(1, xg.ndim - 2)) + (xg.ndim - 1,)
+    return jnp.mean(xg, axis=axes, keepdims=True)
+
+
+def _stats(xg: Array, epsilon: float) -> tuple[Array, Array]:
+    """(mean, 1 / sqrt(var + eps)) per sample and group, as flax computes them (E[x^2] - E[x]^2, clipped)."""
+    mu, mu2 = _group_mean(xg), _group_mean(jnp.square(xg))
+    var = jnp.maximum(0.0, mu2 - jnp.square(mu))
+    return mu, jax.lax.rsqrt(var + epsilon)
+
+
+def _primal(x, scale, bias, num_groups, epsilon, dtype):
+    xg = _grouped(x, num_groups)
+    mu, r = _stats(xg, epsilon)
+    centred = (xg - mu).reshape(x.shape)
+    inv = jnp.broadcast_to(r, xg.shape).reshape(x.shape)
+    # The same operation order as flax's _normalize: (x - mean) * (rsqrt(var + eps) * scale) + bias.
+    y = centred * (inv * scale) + bias
+    return y.astype(dtype), xg, mu, r
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(3, 4, 5))
+def group_norm(x: Array, scale: Array, bias: Array, num_groups: int, epsilon: float, dtype) -> Array:
+    """Group normalisation of x (B, ..., C) over (..., C / num_groups) per sample and group; scale, bias (C,)."""
+    return _primal(x, scale, bias, num_groups, epsilon, dtype)[0]
+
+
+@group_norm.defjvp
+def _group_norm_jvp(num_groups, epsilon, dtype, primals, tangents):
+    x, scale, bias = primals
+    dx, dscale, dbias = tangents
+    y, xg, mu, r = _primal(x, scale, bias, num_groups, epsilon, dtype)
+    xhat_g = (xg - mu) * r
+    dxg = _grouped(dx, num_groups)
+    dxhat = (r * (dxg - _group_mean(dxg) - xhat_g * _group_mean(xhat_g * dxg))).reshape(x.shape)
+    dy = dxhat * scale + xhat_g.reshape(x.shape) * dscale + dbias
+    return y, dy.astype(y.dtype)
+
+
+class GroupNorm(nn.Module):
+    """``flax.linen.GroupNorm(num_groups, dtype=dtype)`` over (B, ..., C) with :func:`group_norm`'s derivative."""
+
+    num_groups: int = 32
+    epsilon: float = 1e-6
+    dtype: jnp.dtype | None = None
+    param_dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        channels = x.shape[-1]
+        if self.num_groups <= 0 or channels % self.num_groups != 0:
+            raise ValueError(f"GroupNorm: {self.num_groups} groups do not divide the {channels} channels")
+        if x.ndim < 2:
+            raise ValueError(f"GroupNorm: x must be (B, ..., C); got shape {x.shape}")
+        scale = self.param("scale", nn.initializers.ones, (channels,), self.param_dtype)
+        bias = self.param("bias", nn.initializers.zeros, (channels,), self.param_dtype)
+        # flax's output dtype: the module's dtype, else the promotion of the input and the float32 statistics
+        dtype = self.dtype or jnp.result_type(x, scale, bias, jnp.float32)
+        return group_norm(x, scale, bias, self.num_groups, self.epsilon, jnp.dtype(dtype))
