@@ -29,3 +29,11 @@ def numpy_params(init_fn, *args, seed: int = 0, **kwargs):
         return (rng.normal(size=s.shape) / np.sqrt(max(fan_in, 1))).astype(np.float32)
 
     return jax.tree_util.tree_map_with_path(draw, shapes)
+
+
+def perturbed(params, seed: int):
+    """``params`` plus N(0, 1) noise on every leaf: away from the initial values (a GroupNorm's scale 1 and bias
+    0), so that every parameter's term in a derivative matters."""
+    leaves, tree = jax.tree.flatten(params)
+    rng = np.random.default_rng(seed)
+    return jax.tree.unflatten(tree, [a + rng.normal(size=a.shape).astype(a.dtype) for a in leaves])

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from random_params import perturbed
 
 from vidbot_jax.nn.group_norm import GroupNorm, group_norm
 from vidbot_jax.nn.unet1d import TemporalUNet
@@ -16,13 +17,6 @@ def _modules(groups, dtype=None):
     return nn.GroupNorm(num_groups=groups, dtype=dtype), GroupNorm(num_groups=groups, dtype=dtype)
 
 
-def _perturbed(params, seed):
-    """Scale and bias away from their (1, 0) initial values, so that their terms in the derivative matter."""
-    leaves, tree = jax.tree.flatten(params)
-    r = np.random.default_rng(seed)
-    return jax.tree.unflatten(tree, [a + jnp.asarray(r.normal(size=a.shape), a.dtype) for a in leaves])
-
-
 @pytest.mark.parametrize("shape,groups", [((3, 10, 8), 2), ((2, 4, 5, 6), 3), ((4, 12), 4)])
 def test_forward_and_parameters_equal_flax(shape, groups):
     x = jnp.asarray(RNG.normal(1.5, 2.0, size=shape), jnp.float32)
@@ -30,14 +24,14 @@ def test_forward_and_parameters_equal_flax(shape, groups):
     p_ref, p_fused = ref.init(jax.random.PRNGKey(0), x), fused.init(jax.random.PRNGKey(0), x)
     assert jax.tree.structure(p_ref) == jax.tree.structure(p_fused)
     jax.tree.map(lambda a, b: np.testing.assert_array_equal(a, b), p_ref, p_fused)
-    p = _perturbed(p_ref, 1)
+    p = perturbed(p_ref, 1)
     np.testing.assert_array_equal(fused.apply(p, x), ref.apply(p, x))
 
 
 def test_bfloat16_forward_is_bitwise_flax_and_output_dtype_follows():
     x = jnp.asarray(RNG.normal(size=(4, 16, 32)), jnp.bfloat16)
     ref, fused = _modules(8, jnp.bfloat16)
-    p = _perturbed(ref.init(jax.random.PRNGKey(0), x), 2)
+    p = perturbed(ref.init(jax.random.PRNGKey(0), x), 2)
     got, want = fused.apply(p, x), ref.apply(p, x)
     assert got.dtype == want.dtype == jnp.bfloat16
     np.testing.assert_array_equal(np.asarray(got, np.float32), np.asarray(want, np.float32))
@@ -50,7 +44,7 @@ def test_reverse_mode_derivatives_equal_flax_autodiff():
     x = jnp.asarray(RNG.normal(0.3, 1.7, size=(3, 10, 8)), jnp.float32)
     w = jnp.asarray(RNG.normal(size=x.shape), jnp.float32)
     ref, fused = _modules(4)
-    p = _perturbed(ref.init(jax.random.PRNGKey(0), x), 3)
+    p = perturbed(ref.init(jax.random.PRNGKey(0), x), 3)
 
     def grads(m):
         loss = lambda p, x: jnp.sum(jnp.sin(m.apply(p, x)) * w)  # noqa: E731
@@ -85,25 +79,3 @@ def test_bad_groups_and_shapes_raise():
         GroupNorm(num_groups=2).init(jax.random.PRNGKey(0), jnp.zeros((8,)))
     with pytest.raises(ValueError, match="norm_impl"):
         TemporalUNet(norm_impl="apex").init(jax.random.PRNGKey(0), jnp.zeros((1, 8, 3)), jnp.zeros((1, 4)))
-
-
-def test_temporal_unet_fused_norm_has_the_same_parameters_output_and_input_gradient():
-    x = jnp.asarray(RNG.normal(size=(2, 8, 5)), jnp.float32)
-    cond = jnp.asarray(RNG.normal(size=(2, 6)), jnp.float32)
-    kw = dict(out_features=3, base_features=4, dim_mults=(1, 2), groups=2)
-    ref, fast = TemporalUNet(**kw), TemporalUNet(**kw, norm_impl="fused")
-    params = jax.jit(ref.init)(jax.random.PRNGKey(1), x, cond)
-    params_fast = jax.jit(fast.init)(jax.random.PRNGKey(1), x, cond)
-    assert jax.tree.structure(params) == jax.tree.structure(params_fast)
-    params = _perturbed(params, 4)
-
-    def out_and_input_grad(model):  # the guidance gradient: w.r.t. the input, through the network
-        f = lambda z: model.apply(params, z, cond)  # noqa: E731
-        return jax.jit(lambda z: (f(z), jax.grad(lambda u: jnp.sum(f(u) ** 2))(z)))(x)
-
-    with jax.default_matmul_precision("highest"):
-        want, g_want = out_and_input_grad(ref)
-        got, g_got = out_and_input_grad(fast)
-    # The same operations; XLA may fuse (so round) the two jitted programs differently, to 1 ulp.
-    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(g_got, g_want, rtol=1e-4, atol=1e-5)
