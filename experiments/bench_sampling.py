@@ -57,6 +57,9 @@ def main() -> None:
                     help="FineConfig.conv_impl: how the U-Net's convolutions are computed")
     ap.add_argument("--norm-impl", default="flax", choices=group_norm.NORM_IMPLS,
                     help="FineConfig.norm_impl: how the U-Net's GroupNorms are differentiated")
+    ap.add_argument("--no-film-table", action="store_true",
+                    help="compute the U-Net's FiLM vectors inside every denoising step (fine.make_denoise_fn "
+                         "without num_steps) instead of looking them up in a table computed once")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--guide-wrt", default="noisy")
     ap.add_argument("--collision", default="exact", help="exact | field (precomputed J_collide table)")
@@ -110,7 +113,7 @@ def main() -> None:
         nz = diffusion.TrajectoryNormalizer.from_contact_goal(c, g)
         if args.collision == "field":
             sc = sc.replace(collision_field=guidance.collision_field(sc.hand_points, sc.volume, nz.radius, 32))
-        den = fine.make_denoise_fn(model, params, ctx, nz)
+        den = fine.make_denoise_fn(model, params, ctx, nz, num_steps=None if args.no_film_table else steps)
         return diffusion.sample(den, schedule, nz, sc, weights, key, scfg)
 
     @jax.jit
@@ -162,7 +165,8 @@ def main() -> None:
     dev = jax.devices()[0]
     print(json.dumps({"device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
                       "date": time.strftime("%Y-%m-%d"), "dtype": args.dtype,
-                      "conv_impl": args.conv_impl, "norm_impl": args.norm_impl, "guide_wrt": args.guide_wrt,
+                      "conv_impl": args.conv_impl, "norm_impl": args.norm_impl, "film_table": not args.no_film_table,
+                      "guide_wrt": args.guide_wrt,
                       "collision": args.collision, "unroll": args.unroll, "chunk": b,
                       "xla_flags": os.environ.get("XLA_FLAGS", ""),
                       "num_samples": n, "steps": steps, "horizon": cfg.horizon, "guidance_tsdf": res_guide,

@@ -7,6 +7,7 @@ import pytest
 from random_params import numpy_params
 
 from vidbot_jax import diffusion, fine
+from vidbot_jax.nn import unet1d
 
 TINY = fine.FineConfig(horizon=16, tsdf_resolution=8, feature_dim=8, tsdf_unet_features=(8, 16), unet_base=8,
                        unet_mults=(1, 2, 4), object_crop=16, vit_dim=16, vit_depth=1, vit_heads=2, vit_patch=8,
@@ -56,6 +57,51 @@ def test_shared_feature_volume_equals_per_sample_lookup(model_and_params):
     per = model.apply(params, xs, ks, rep(ctx.cond), rep(ctx.features), rep(ctx.origin), rep(ctx.voxel_size),
                       rep(x["centre"]), rep(x["radius"]), method=fine.FineModel.denoise)
     np.testing.assert_allclose(shared, per, atol=1e-5)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_film_table_denoiser_equals_the_per_step_one(model_and_params, dtype):
+    """make_denoise_fn(num_steps=K) looks the FiLM vectors up in a table: the same x0 for every step and branch
+    (mixed in one batch), NaN for a step outside the table, and the same gradient w.r.t. x_k."""
+    model, params = model_and_params
+    model = fine.FineModel(dataclasses.replace(TINY, dtype=dtype))
+    x = inputs(jax.random.key(3), b=1)
+    ctx = model.apply(params, x["tsdf_values"], x["tsdf_origin"], x["tsdf_voxel_size"], x["object_crop"],
+                      x["text_emb"], x["goal"], x["contact"], method=fine.FineModel.encode)
+    nz = diffusion.TrajectoryNormalizer(centre=x["centre"][0], radius=x["radius"][0])
+    xs = jax.random.uniform(jax.random.key(4), (6, TINY.horizon, 3), minval=-1, maxval=1)
+    ks = jnp.array([0, 7, 19, 0, 7, 19])
+    branch = jnp.array([True, True, True, False, False, False])
+    per_step = fine.make_denoise_fn(model, params, ctx, nz, index=0)
+    table = fine.make_denoise_fn(model, params, ctx, nz, index=0, num_steps=20)
+    tol = 2e-2 if dtype == "bfloat16" else 1e-5
+    np.testing.assert_allclose(table(xs, ks, branch), per_step(xs, ks, branch), atol=tol)
+    loss = lambda den: lambda z: jnp.sum(jnp.sin(3.0 * den(z, ks, branch)))  # noqa: E731
+    np.testing.assert_allclose(jax.grad(loss(table))(xs), jax.grad(loss(per_step))(xs), atol=5 * tol)
+    assert bool(jnp.isnan(table(xs[:1], jnp.array([20]), branch[:1])).all())
+    # the unconditional rows differ from the conditional ones, so the lookup picks the branch
+    assert float(jnp.abs(table(xs[:1], ks[:1], branch[:1]) - table(xs[:1], ks[:1], ~branch[:1])).max()) > 1e-4
+
+
+def test_bfloat16_denoiser_casts_its_weights_once_with_the_same_values(model_and_params):
+    """make_denoise_fn casts a bfloat16 model's U-Net weights ahead (not per step): bit-identical x0, and the
+    float32 output convolution and GroupNorm parameters are left alone."""
+    model, params = model_and_params
+    model = fine.FineModel(dataclasses.replace(TINY, dtype="bfloat16"))
+    x = inputs(jax.random.key(3), b=1)
+    ctx = model.apply(params, x["tsdf_values"], x["tsdf_origin"], x["tsdf_voxel_size"], x["object_crop"],
+                      x["text_emb"], x["goal"], x["contact"], method=fine.FineModel.encode)
+    nz = diffusion.TrajectoryNormalizer(centre=x["centre"][0], radius=x["radius"][0])
+    xs = jax.random.uniform(jax.random.key(4), (4, TINY.horizon, 3), minval=-1, maxval=1)
+    ks, branch = jnp.array([0, 5, 9, 5]), jnp.array([True, True, False, False])
+    cond = jnp.where(branch[:, None], ctx.cond[0], ctx.uncond[0])
+    direct = model.apply(params, xs, ks, cond, ctx.features[0], ctx.origin[0], ctx.voxel_size[0], nz.centre,
+                         nz.radius, method=fine.FineModel.denoise)
+    np.testing.assert_array_equal(fine.make_denoise_fn(model, params, ctx, nz, index=0)(xs, ks, branch), direct)
+    cast = unet1d.cast_params_to_compute_dtype(params["params"]["unet"], TINY.unet_mults, jnp.bfloat16)
+    assert cast["Conv_2"]["kernel"].dtype == jnp.float32  # the output convolution (float32 by design)
+    assert cast["Conv1dBlock_0"]["GroupNorm_0"]["scale"].dtype == jnp.float32
+    assert cast["Conv1dBlock_0"]["Conv_0"]["kernel"].dtype == jnp.bfloat16
 
 
 def test_condition_dropout_switches_to_unconditional(model_and_params):

@@ -253,7 +253,8 @@ def sample(
         x0 = smooth(cfg_denoise(denoise_fn, x_k, k_vec, config.cfg_weight))
         return jnp.clip(x0, -1.0, 1.0) if config.clip_x0 else x0
 
-    def step(x_k, k):
+    def step(x_k, k_and_noise):
+        k, eps = k_and_noise
         k_vec = jnp.full((n,), k, jnp.int32)
         if config.guide and config.guide_wrt == "noisy":
             # Sum over samples: each sample's cost depends on its own x_k only, so this is per-sample.
@@ -272,11 +273,14 @@ def sample(
                 x0 = jnp.clip(x0, -1.0, 1.0)
         x0 = pin(x0)
         mean, var = posterior(schedule, x0, x_k, k_vec)
-        z = jax.random.normal(jax.random.fold_in(key_steps, k), x_k.shape, x_k.dtype)
-        x_prev = mean + jnp.where(k > 0, jnp.sqrt(var), 0.0) * z
+        x_prev = mean + jnp.where(k > 0, jnp.sqrt(var), 0.0) * eps
         return pin(x_prev), None
 
-    x, _ = jax.lax.scan(step, pin(x), jnp.arange(num_steps - 1, -1, -1), unroll=config.scan_unroll)
+    ks = jnp.arange(num_steps - 1, -1, -1)
+    # Every step's noise drawn up front (step k's from fold_in(key, k)), so that the loop's body is only the
+    # network, the guidance and the update.
+    noise = jax.vmap(lambda k: jax.random.normal(jax.random.fold_in(key_steps, k), (n, h, 3), jnp.float32))(ks)
+    x, _ = jax.lax.scan(step, pin(x), (ks, noise), unroll=config.scan_unroll)
     traj = normalizer.unnormalize(x)
     total, terms = guidance.total_cost(traj, scene, weights, config.cost_options)
     return SampleOutput(trajectories=traj, total_cost=total, costs=terms)

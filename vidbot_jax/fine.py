@@ -23,10 +23,11 @@ from collections.abc import Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from vidbot_jax import diffusion, tsdf
-from vidbot_jax.nn.unet1d import TemporalUNet, mish, sinusoidal_embedding
+from vidbot_jax.nn.unet1d import FILM_COLLECTION, TemporalUNet, cast_params_to_compute_dtype, mish, sinusoidal_embedding
 from vidbot_jax.nn.unet3d import UNet3D
 from vidbot_jax.nn.vit import TransformerBlock, ViT
 
@@ -214,19 +215,51 @@ class FineModel(nn.Module):
 
 
 def make_denoise_fn(model: FineModel, params, context: FineContext, normalizer: diffusion.TrajectoryNormalizer,
-                    index: int | None = None) -> diffusion.DenoiseFn:
+                    index: int | None = None, num_steps: int | None = None) -> diffusion.DenoiseFn:
     """Binds one observation's context: returns denoise_fn(x (B, H, 3), k (B,), conditional (B,) bool) -> x0.
 
     ``context`` holds one observation (unbatched leaves, e.g. inside ``vmap`` over observations) or, with
     ``index``, a batch from which observation ``index`` is taken. The N samples share the observation's feature
-    volume (no per-sample copies)."""
+    volume (no per-sample copies).
+
+    With ``num_steps`` (the sampler's K), the U-Net's FiLM vectors, which depend only on the step and the branch
+    (conditional or not), are computed here for all 2 K (step, branch) pairs, once, and each call looks its rows
+    up in that table instead of running the time embedding and the residual blocks' condition Dense layers: the
+    same function for steps 0 <= k < K (a step outside the table gives NaN), with fewer kernels inside the
+    sampler's loop (BENCHMARKS.md). Call it outside the loop (as ``diffusion.sample``'s callers do). A bfloat16
+    model's U-Net weights are cast to bfloat16 here too, once, for the same reason.
+    """
     if index is not None:
         context = jax.tree.map(lambda a: a[index], context)
+    if model.config.jnp_dtype != jnp.float32:  # cast once here, not at every step (the same values)
+        cast = cast_params_to_compute_dtype(params["params"]["unet"], model.config.unet_mults, model.config.jnp_dtype)
+        params = {**params, "params": {**params["params"], "unet": cast}}
+
+    def apply(variables, x_k, k, conditional):
+        cond = jnp.where(conditional[:, None], context.cond, context.uncond)
+        return model.apply(variables, x_k, k, cond, context.features, context.origin, context.voxel_size,
+                           normalizer.centre, normalizer.radius, method=FineModel.denoise, mutable=False)
+
+    if num_steps is None:
+        return lambda x_k, k, conditional: apply(params, x_k, k, conditional)
+
+    # Row 2 k + b holds step k, branch b (0: conditional, 1: unconditional). The probe's waypoints are
+    # irrelevant (the FiLM vectors do not depend on them): the shortest horizon the U-Net accepts.
+    ks = jnp.repeat(jnp.arange(num_steps, dtype=jnp.int32), 2)
+    branch = jnp.tile(jnp.array([True, False]), num_steps)
+    probe = jnp.zeros((2 * num_steps, 2 ** (len(model.config.unet_mults) - 1), 3), jnp.float32)
+    cond = jnp.where(branch[:, None], context.cond, context.uncond)
+    _, state = model.apply(params, probe, ks, cond, context.features, context.origin, context.voxel_size,
+                           normalizer.centre, normalizer.radius, method=FineModel.denoise,
+                           mutable=[FILM_COLLECTION])
+    leaves, treedef = jax.tree.flatten(state[FILM_COLLECTION])
+    splits = np.cumsum([leaf.shape[-1] for leaf in leaves])[:-1].tolist()
+    table = jnp.concatenate(leaves, axis=-1)  # (2 K, sum of 2 F): one lookup per call for every block
 
     def denoise_fn(x_k, k, conditional):
-        cond = jnp.where(conditional[:, None], context.cond, context.uncond)
-        return model.apply(params, x_k, k, cond, context.features, context.origin, context.voxel_size,
-                           normalizer.centre, normalizer.radius, method=FineModel.denoise)
+        rows = table.at[2 * k + (~conditional).astype(k.dtype)].get(mode="fill", fill_value=jnp.nan)
+        films = jax.tree.unflatten(treedef, jnp.split(rows, splits, axis=-1))
+        return apply({**params, FILM_COLLECTION: films}, x_k, k, conditional)
 
     return denoise_fn
 

@@ -26,6 +26,9 @@ from vidbot_jax.nn.group_norm import GroupNorm, check_norm_impl
 
 Array = jax.Array
 CONV_IMPLS = ("xla", "matmul")
+# Variable collection of precomputed FiLM vectors (one "film" per residual block, (B, 2 F)): a block that finds
+# one there uses it instead of its Dense over the condition (``fine.make_denoise_fn``'s step table).
+FILM_COLLECTION = "film"
 
 
 def check_conv_impl(conv_impl: str) -> str:
@@ -159,7 +162,14 @@ class ResidualTemporalBlock(nn.Module):
 
     @nn.compact
     def __call__(self, x: Array, cond: Array) -> Array:
-        film = nn.Dense(2 * self.features, dtype=self.dtype)(mish(cond))
+        if self.has_variable(FILM_COLLECTION, "film"):
+            # Looked up ahead by the caller: in the sampler the FiLM vectors depend only on the step and the CFG
+            # branch, so they are computed once for all steps instead of once per step (fewer kernels per step).
+            film = self.get_variable(FILM_COLLECTION, "film").astype(self.dtype)
+        else:
+            film = nn.Dense(2 * self.features, dtype=self.dtype)(mish(cond))
+            if self.is_mutable_collection(FILM_COLLECTION) and not self.is_initializing():
+                self.put_variable(FILM_COLLECTION, "film", film)
         block = lambda: Conv1dBlock(self.features, self.kernel_size, self.groups, self.dtype,  # noqa: E731
                                     self.conv_impl, self.norm_impl)
         h = block()(x)
@@ -167,6 +177,24 @@ class ResidualTemporalBlock(nn.Module):
         skip = x if x.shape[-1] == self.features else nn.Conv(
             self.features, (1,), dtype=self.dtype, conv_general_dilated=_conv_fn(self.conv_impl))(x)
         return h + skip
+
+
+def cast_params_to_compute_dtype(params, dim_mults: Sequence[int], dtype) -> dict:
+    """A ``TemporalUNet``'s parameters with the kernels and biases of its ``dtype`` layers cast to ``dtype`` ahead.
+
+    Flax casts them (float32 -> the module's dtype) at every call; inside the sampler's loop that is one convert
+    kernel per layer per step, which XLA does not hoist (BENCHMARKS.md). The same values: the float32 output
+    convolution and the GroupNorms (float32 statistics) keep theirs. ``params`` is the U-Net's subtree.
+    """
+    output_conv = f"Conv_{len(dim_mults) - 1}"  # the last nn.Conv of TemporalUNet.__call__, after the downsamplers
+
+    def cast(path, leaf):
+        names = [getattr(p, "key", str(p)) for p in path]
+        if names[0] == output_conv or any(n.startswith("GroupNorm") for n in names):
+            return leaf
+        return leaf.astype(dtype)
+
+    return jax.tree_util.tree_map_with_path(cast, params)
 
 
 class TemporalUNet(nn.Module):
