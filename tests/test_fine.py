@@ -78,7 +78,8 @@ def test_film_table_denoiser_equals_the_per_step_one(model_and_params, dtype):
     np.testing.assert_allclose(table(xs, ks, branch), per_step(xs, ks, branch), atol=tol)
     loss = lambda den: lambda z: jnp.sum(jnp.sin(3.0 * den(z, ks, branch)))  # noqa: E731
     np.testing.assert_allclose(jax.grad(loss(table))(xs), jax.grad(loss(per_step))(xs), atol=5 * tol)
-    assert bool(jnp.isnan(table(xs[:1], jnp.array([20]), branch[:1])).all())
+    for outside in (20, -1):  # steps outside the table: NaN, not another step's (or a wrapped) row
+        assert bool(jnp.isnan(table(xs[:1], jnp.array([outside]), branch[:1])).all())
     # the unconditional rows differ from the conditional ones, so the lookup picks the branch
     assert float(jnp.abs(table(xs[:1], ks[:1], branch[:1]) - table(xs[:1], ks[:1], ~branch[:1])).max()) > 1e-4
 

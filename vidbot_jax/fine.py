@@ -225,7 +225,7 @@ def make_denoise_fn(model: FineModel, params, context: FineContext, normalizer: 
     With ``num_steps`` (the sampler's K), the U-Net's FiLM vectors, which depend only on the step and the branch
     (conditional or not), are computed here for all 2 K (step, branch) pairs, once, and each call looks its rows
     up in that table instead of running the time embedding and the residual blocks' condition Dense layers: the
-    same function for steps 0 <= k < K (a step outside the table gives NaN), with fewer kernels inside the
+    same function for steps 0 <= k < K (a step outside them gives NaN), with fewer kernels inside the
     sampler's loop (BENCHMARKS.md). Call it outside the loop (as ``diffusion.sample``'s callers do). A bfloat16
     model's U-Net weights are cast to bfloat16 here too, once, for the same reason.
     """
@@ -257,7 +257,8 @@ def make_denoise_fn(model: FineModel, params, context: FineContext, normalizer: 
     table = jnp.concatenate(leaves, axis=-1)  # (2 K, sum of 2 F): one lookup per call for every block
 
     def denoise_fn(x_k, k, conditional):
-        rows = table.at[2 * k + (~conditional).astype(k.dtype)].get(mode="fill", fill_value=jnp.nan)
+        rows = table.at[2 * k + (~conditional).astype(k.dtype)].get(mode="fill", fill_value=jnp.nan,
+                                                                   wrap_negative_indices=False)
         films = jax.tree.unflatten(treedef, jnp.split(rows, splits, axis=-1))
         return apply({**params, FILM_COLLECTION: films}, x_k, k, conditional)
 
