@@ -66,22 +66,31 @@ def test_film_table_denoiser_equals_the_per_step_one(model_and_params, dtype):
     model, params = model_and_params
     model = fine.FineModel(dataclasses.replace(TINY, dtype=dtype))
     x = inputs(jax.random.key(3), b=1)
-    ctx = model.apply(params, x["tsdf_values"], x["tsdf_origin"], x["tsdf_voxel_size"], x["object_crop"],
-                      x["text_emb"], x["goal"], x["contact"], method=fine.FineModel.encode)
-    nz = diffusion.TrajectoryNormalizer(centre=x["centre"][0], radius=x["radius"][0])
     xs = jax.random.uniform(jax.random.key(4), (6, TINY.horizon, 3), minval=-1, maxval=1)
     ks = jnp.array([0, 7, 19, 0, 7, 19])
     branch = jnp.array([True, True, True, False, False, False])
-    per_step = fine.make_denoise_fn(model, params, ctx, nz, index=0)
-    table = fine.make_denoise_fn(model, params, ctx, nz, index=0, num_steps=20)
+
+    @jax.jit
+    def run(params, xs):
+        ctx = model.apply(params, x["tsdf_values"], x["tsdf_origin"], x["tsdf_voxel_size"], x["object_crop"],
+                          x["text_emb"], x["goal"], x["contact"], method=fine.FineModel.encode)
+        nz = diffusion.TrajectoryNormalizer(centre=x["centre"][0], radius=x["radius"][0])
+        per_step = fine.make_denoise_fn(model, params, ctx, nz, index=0)
+        table = fine.make_denoise_fn(model, params, ctx, nz, index=0, num_steps=20)
+        loss = lambda den: lambda z: jnp.sum(jnp.sin(3.0 * den(z, ks, branch)))  # noqa: E731
+        # steps outside the table (20 and -1): NaN, not another step's (or a wrapped) row
+        outside = table(xs[:2], jnp.array([20, -1]), branch[:2])
+        flipped = table(xs[:1], ks[:1], ~branch[:1])  # the other branch's row
+        return (table(xs, ks, branch), per_step(xs, ks, branch), jax.grad(loss(table))(xs),
+                jax.grad(loss(per_step))(xs), outside, flipped)
+
+    got, want, g_got, g_want, outside, flipped = run(params, xs)
     tol = 2e-2 if dtype == "bfloat16" else 1e-5
-    np.testing.assert_allclose(table(xs, ks, branch), per_step(xs, ks, branch), atol=tol)
-    loss = lambda den: lambda z: jnp.sum(jnp.sin(3.0 * den(z, ks, branch)))  # noqa: E731
-    np.testing.assert_allclose(jax.grad(loss(table))(xs), jax.grad(loss(per_step))(xs), atol=5 * tol)
-    for outside in (20, -1):  # steps outside the table: NaN, not another step's (or a wrapped) row
-        assert bool(jnp.isnan(table(xs[:1], jnp.array([outside]), branch[:1])).all())
+    np.testing.assert_allclose(got, want, atol=tol)
+    np.testing.assert_allclose(g_got, g_want, atol=5 * tol)
+    assert bool(jnp.isnan(outside).all())
     # the unconditional rows differ from the conditional ones, so the lookup picks the branch
-    assert float(jnp.abs(table(xs[:1], ks[:1], branch[:1]) - table(xs[:1], ks[:1], ~branch[:1])).max()) > 1e-4
+    assert float(jnp.abs(got[:1] - flipped).max()) > 1e-4
 
 
 def test_bfloat16_denoiser_casts_its_weights_once_with_the_same_values(model_and_params):
