@@ -30,6 +30,14 @@ def inputs(key, b=B, cfg=TINY):
     )
 
 
+def one_observation_context(model, params, key):
+    """Inputs of one observation (b = 1), its encoded context and trajectory normaliser."""
+    x = inputs(key, b=1)
+    ctx = model.apply(params, x["tsdf_values"], x["tsdf_origin"], x["tsdf_voxel_size"], x["object_crop"],
+                      x["text_emb"], x["goal"], x["contact"], method=fine.FineModel.encode)
+    return x, ctx, diffusion.TrajectoryNormalizer(centre=x["centre"][0], radius=x["radius"][0])
+
+
 @pytest.fixture(scope="module")
 def model_and_params():
     model = fine.FineModel(TINY)
@@ -46,12 +54,9 @@ def test_forward_shape_and_finite(model_and_params):
 
 def test_shared_feature_volume_equals_per_sample_lookup(model_and_params):
     model, params = model_and_params
-    x = inputs(jax.random.key(3), b=1)
-    ctx = model.apply(params, x["tsdf_values"], x["tsdf_origin"], x["tsdf_voxel_size"], x["object_crop"],
-                      x["text_emb"], x["goal"], x["contact"], method=fine.FineModel.encode)
+    x, ctx, nz = one_observation_context(model, params, jax.random.key(3))
     xs = jax.random.uniform(jax.random.key(4), (5, TINY.horizon, 3), minval=-1, maxval=1)
     ks = jnp.arange(5)
-    nz = diffusion.TrajectoryNormalizer(centre=x["centre"][0], radius=x["radius"][0])
     shared = fine.make_denoise_fn(model, params, ctx, nz, index=0)(xs, ks, jnp.ones((5,), bool))
     rep = lambda a: jnp.repeat(a, 5, axis=0)  # noqa: E731
     per = model.apply(params, xs, ks, rep(ctx.cond), rep(ctx.features), rep(ctx.origin), rep(ctx.voxel_size),
@@ -65,16 +70,13 @@ def test_film_table_denoiser_equals_the_per_step_one(model_and_params, dtype):
     (mixed in one batch), NaN for a step outside the table, and the same gradient w.r.t. x_k."""
     model, params = model_and_params
     model = fine.FineModel(dataclasses.replace(TINY, dtype=dtype))
-    x = inputs(jax.random.key(3), b=1)
     xs = jax.random.uniform(jax.random.key(4), (6, TINY.horizon, 3), minval=-1, maxval=1)
     ks = jnp.array([0, 7, 19, 0, 7, 19])
     branch = jnp.array([True, True, True, False, False, False])
 
     @jax.jit
     def run(params, xs):
-        ctx = model.apply(params, x["tsdf_values"], x["tsdf_origin"], x["tsdf_voxel_size"], x["object_crop"],
-                          x["text_emb"], x["goal"], x["contact"], method=fine.FineModel.encode)
-        nz = diffusion.TrajectoryNormalizer(centre=x["centre"][0], radius=x["radius"][0])
+        _, ctx, nz = one_observation_context(model, params, jax.random.key(3))
         per_step = fine.make_denoise_fn(model, params, ctx, nz, index=0)
         table = fine.make_denoise_fn(model, params, ctx, nz, index=0, num_steps=20)
         loss = lambda den: lambda z: jnp.sum(jnp.sin(3.0 * den(z, ks, branch)))  # noqa: E731
@@ -98,10 +100,7 @@ def test_bfloat16_denoiser_casts_its_weights_once_with_the_same_values(model_and
     float32 output convolution and GroupNorm parameters are left alone."""
     model, params = model_and_params
     model = fine.FineModel(dataclasses.replace(TINY, dtype="bfloat16"))
-    x = inputs(jax.random.key(3), b=1)
-    ctx = model.apply(params, x["tsdf_values"], x["tsdf_origin"], x["tsdf_voxel_size"], x["object_crop"],
-                      x["text_emb"], x["goal"], x["contact"], method=fine.FineModel.encode)
-    nz = diffusion.TrajectoryNormalizer(centre=x["centre"][0], radius=x["radius"][0])
+    _, ctx, nz = one_observation_context(model, params, jax.random.key(3))
     xs = jax.random.uniform(jax.random.key(4), (4, TINY.horizon, 3), minval=-1, maxval=1)
     ks, branch = jnp.array([0, 5, 9, 5]), jnp.array([True, True, False, False])
     cond = jnp.where(branch[:, None], ctx.cond[0], ctx.uncond[0])

@@ -235,10 +235,10 @@ def make_denoise_fn(model: FineModel, params, context: FineContext, normalizer: 
         cast = cast_params_to_compute_dtype(params["params"]["unet"], model.config.unet_mults, model.config.jnp_dtype)
         params = {**params, "params": {**params["params"], "unet": cast}}
 
-    def apply(variables, x_k, k, conditional):
+    def apply(variables, x_k, k, conditional, mutable=False):
         cond = jnp.where(conditional[:, None], context.cond, context.uncond)
         return model.apply(variables, x_k, k, cond, context.features, context.origin, context.voxel_size,
-                           normalizer.centre, normalizer.radius, method=FineModel.denoise, mutable=False)
+                           normalizer.centre, normalizer.radius, method=FineModel.denoise, mutable=mutable)
 
     if num_steps is None:
         return lambda x_k, k, conditional: apply(params, x_k, k, conditional)
@@ -248,10 +248,7 @@ def make_denoise_fn(model: FineModel, params, context: FineContext, normalizer: 
     ks = jnp.repeat(jnp.arange(num_steps, dtype=jnp.int32), 2)
     branch = jnp.tile(jnp.array([True, False]), num_steps)
     probe = jnp.zeros((2 * num_steps, 2 ** (len(model.config.unet_mults) - 1), 3), jnp.float32)
-    cond = jnp.where(branch[:, None], context.cond, context.uncond)
-    _, state = model.apply(params, probe, ks, cond, context.features, context.origin, context.voxel_size,
-                           normalizer.centre, normalizer.radius, method=FineModel.denoise,
-                           mutable=[FILM_COLLECTION])
+    _, state = apply(params, probe, ks, branch, mutable=[FILM_COLLECTION])
     leaves, treedef = jax.tree.flatten(state[FILM_COLLECTION])
     splits = np.cumsum([leaf.shape[-1] for leaf in leaves])[:-1].tolist()
     table = jnp.concatenate(leaves, axis=-1)  # (2 K, sum of 2 F): one lookup per call for every block
