@@ -5,8 +5,9 @@ import os
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MUJOCO_GL", "egl")
 # Most tests here are compile-bound on CPU (tiny shapes, a program compiled for a few calls): XLA's cheaper
-# backend passes cut the suite from about 1,510 s to 1,250 s on a 2-core machine; the few training-loop tests run
-# about a quarter slower. The flags change how hard LLVM optimises, not what the program computes.
+# backend passes cut the suite from about 1,510 s to 1,250 s on a 2-core machine in one process (two xdist
+# workers, as the README runs it: 936 s); the few training-loop tests run about a quarter slower. The flags
+# change how hard LLVM optimises, not what the program computes.
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true")
 
 import atexit  # noqa: E402
