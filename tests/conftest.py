@@ -17,8 +17,9 @@ import tempfile  # noqa: E402
 
 # One persistent compilation cache for the session, fresh each run: many modules compile the same programs (the
 # tiny release's predict, the executor templates), and the per-module cache clearing below would otherwise make
-# each module compile them again; subprocesses (the CLI tests) inherit it through the environment. A cached
-# program is the compiled program, so results are unchanged.
+# each module compile them again; the xdist workers and the CLI tests' subprocesses inherit it through the
+# environment (the controller imports this file first). A cached program is the compiled program, so results
+# are unchanged.
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _xla_cache = tempfile.mkdtemp(prefix="vidbot-jax-tests-xla-")
     atexit.register(shutil.rmtree, _xla_cache, True)
