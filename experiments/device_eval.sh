@@ -5,8 +5,9 @@
 #   OUT=/some/dir bash experiments/device_eval.sh
 #
 # Each step writes OUT/<step>/<timestamp>/{config.json, metrics.json, table.md, success.png}. Where only files
-# at most two folders below a results folder come back (the device tool's $OUT, 8 files), copy the ones wanted
-# up, e.g. `cp "$OUT_DIR"/table2_paper/*/metrics.json "$OUT"/`: a metrics.json left deeper is lost.
+# at most two folders below a results folder come back (the device tool's $OUT, 8 files), run it with another
+# OUT and copy the files wanted up, e.g. `OUT=/tmp/eval bash experiments/device_eval.sh; cp
+# /tmp/eval/table2_paper/*/metrics.json "$OUT"/`: a metrics.json left deeper is lost.
 # Knobs: STEPS (the steps to run, in order; default all), CHECKPOINT (release folder; default the shipped one),
 # PAPER_VIEWS (0,1,2), DEADLINE (epoch s), EXT_VIEWS (20) EXT_INSTANCES (5) EXT_TRAJ (5), ABL_VIEWS (10)
 # ABL_INSTANCES (2), LIMIT_* (seconds), BASELINES (the baseline policies of step table1_baselines; each run with
