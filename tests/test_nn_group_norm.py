@@ -79,3 +79,31 @@ def test_bad_groups_and_shapes_raise():
         GroupNorm(num_groups=2).init(jax.random.PRNGKey(0), jnp.zeros((8,)))
     with pytest.raises(ValueError, match="norm_impl"):
         TemporalUNet(norm_impl="apex").init(jax.random.PRNGKey(0), jnp.zeros((1, 8, 3)), jnp.zeros((1, 4)))
+
+
+def test_channel_sums_form_equals_flax_to_rounding_and_its_derivatives():
+    x = jnp.asarray(RNG.normal(0.8, 1.3, size=(3, 10, 16)), jnp.float32)
+    w = jnp.asarray(RNG.normal(size=x.shape), jnp.float32)
+    ref = nn.GroupNorm(num_groups=4)
+    sums = GroupNorm(num_groups=4, channel_sums=True)
+    p = perturbed(ref.init(jax.random.PRNGKey(0), x), 4)
+    assert jax.tree.structure(sums.init(jax.random.PRNGKey(0), x)) == jax.tree.structure(p)
+    np.testing.assert_allclose(sums.apply(p, x), ref.apply(p, x), rtol=1e-5, atol=1e-5)
+
+    def grads(m):
+        loss = lambda p, x: jnp.sum(jnp.sin(m.apply(p, x)) * w)  # noqa: E731
+        return jax.jit(jax.grad(loss, argnums=(0, 1)))(p, x)
+
+    (gp_ref, gx_ref), (gp_sums, gx_sums) = grads(ref), grads(sums)
+    np.testing.assert_allclose(gx_sums, gx_ref, rtol=1e-4, atol=1e-5)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5), gp_sums, gp_ref)
+
+
+def test_channel_sums_form_in_the_unet_keeps_the_parameter_tree():
+    x = jnp.asarray(RNG.normal(size=(2, 8, 3)), jnp.float32)
+    cond = jnp.asarray(RNG.normal(size=(2, 16)), jnp.float32)
+    kw = dict(base_features=8, dim_mults=(1, 2), groups=4)
+    ref, sums = TemporalUNet(**kw), TemporalUNet(**kw, norm_impl="fused_sums")
+    p = perturbed(ref.init(jax.random.PRNGKey(0), x, cond), 5)
+    assert jax.tree.structure(sums.init(jax.random.PRNGKey(0), x, cond)) == jax.tree.structure(p)
+    np.testing.assert_allclose(sums.apply(p, x, cond), ref.apply(p, x, cond), rtol=1e-4, atol=1e-5)

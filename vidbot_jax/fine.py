@@ -60,8 +60,10 @@ class FineConfig:
     # over shifted copies each; the same parameters and function, ``nn.unet1d``). Speed only: on the CPU "matmul"
     # ran the full-size sampler 1.7x faster but compiles more slowly (BENCHMARKS.md).
     conv_impl: str = "xla"
-    # How the U-Net's GroupNorms are differentiated: "flax" (autodiff of flax.linen.GroupNorm) or "fused" (the same
-    # forward values and parameters, a closed-form derivative with fewer reductions; ``nn.group_norm``). Speed only.
+    # How the U-Net's GroupNorms are differentiated: "flax" (autodiff of flax.linen.GroupNorm), "fused" (the same
+    # forward values and parameters, a closed-form derivative with fewer reductions; ``nn.group_norm``) or
+    # "fused_sums" (that, with group sums added from per-channel sums: fewer kernels, flax's values to rounding).
+    # Speed only.
     norm_impl: str = "flax"
     # Output parameterisation. 0: the network's output is x0 (the original). K > 0: x0 = c_skip(k) x_k +
     # c_out(k) F (EDM-style preconditioning over the K-step cosine schedule, see :func:`skip_coefficients`), so

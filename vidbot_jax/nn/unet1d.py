@@ -144,8 +144,11 @@ class Conv1dBlock(nn.Module):
     def __call__(self, x: Array, film: Array | None = None) -> Array:
         x = nn.Conv(self.features, (self.kernel_size,), padding="SAME", dtype=self.dtype,
                     conv_general_dilated=_conv_fn(self.conv_impl))(x)
-        norm = GroupNorm if check_norm_impl(self.norm_impl) == "fused" else nn.GroupNorm  # same parameter tree
-        x = norm(num_groups=self.groups, dtype=self.dtype)(x)
+        impl = check_norm_impl(self.norm_impl)
+        if impl == "flax":
+            x = nn.GroupNorm(num_groups=self.groups, dtype=self.dtype)(x)
+        else:  # the same parameter tree and auto-name as flax's
+            x = GroupNorm(num_groups=self.groups, dtype=self.dtype, channel_sums=impl == "fused_sums")(x)
         if film is not None:
             scale, shift = jnp.split(film, 2, axis=-1)
             x = x * (1.0 + scale[:, None, :]) + shift[:, None, :]
@@ -207,7 +210,7 @@ class TemporalUNet(nn.Module):
     groups: int = 8
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"  # "xla" | "matmul" (module docstring)
-    norm_impl: str = "flax"  # "flax" | "fused" (nn.group_norm: the same function, a hand-written derivative)
+    norm_impl: str = "flax"  # "flax" | "fused" | "fused_sums" (nn.group_norm: a hand-written derivative)
 
     @nn.compact
     def __call__(self, x: Array, cond: Array) -> Array:
