@@ -18,6 +18,7 @@ import json
 import os
 import sys
 import time
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -28,7 +29,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import trace_summary  # noqa: E402
 
-from vidbot_jax import diffusion, fine, geometry, guidance, raycast, tsdf  # noqa: E402
+from vidbot_jax import compile_options, diffusion, fine, geometry, guidance, raycast, tsdf  # noqa: E402
 from vidbot_jax.nn import group_norm, unet1d  # noqa: E402
 
 
@@ -116,7 +117,8 @@ def main() -> None:
         den = fine.make_denoise_fn(model, params, ctx, nz, num_steps=None if args.no_film_table else steps)
         return diffusion.sample(den, schedule, nz, sc, weights, key, scfg)
 
-    @jax.jit
+    # The compiler options of affordance.predict's jit (compile_options.SAMPLER; $VIDBOT_XLA_OPTIONS=none: none)
+    @partial(jax.jit, compiler_options=compile_options.SAMPLER)
     def infer(params, net_values, net_origin, net_vs, crop, text, goal, contact, scene, keys):
         ctx = model.apply(params, net_values, net_origin, net_vs, crop, text, goal, contact,
                           method=fine.FineModel.encode)
@@ -168,7 +170,7 @@ def main() -> None:
                       "conv_impl": args.conv_impl, "norm_impl": args.norm_impl, "film_table": not args.no_film_table,
                       "guide_wrt": args.guide_wrt,
                       "collision": args.collision, "unroll": args.unroll, "chunk": b,
-                      "xla_flags": os.environ.get("XLA_FLAGS", ""),
+                      "xla_flags": os.environ.get("XLA_FLAGS", ""), "compiler_options": compile_options.SAMPLER,
                       "num_samples": n, "steps": steps, "horizon": cfg.horizon, "guidance_tsdf": res_guide,
                       "gripper_points": n_hand, "params": fine.param_count(params),
                       "sampler": dataclasses.asdict(scfg) | {"cost_options": None}, **res}, indent=2))

@@ -24,9 +24,12 @@ BASE_ARGS = ["--repeats", "5", "--dtype", "bfloat16", "--collision", "field", "-
              "--skip-throughput", "--chunk", "1", "--conv-impl", "matmul"]
 
 # name -> (bench_sampling.py arguments, XLA flags). The XLA options are GPU compiler switches that can change
-# the number of kernels per denoising step, which sets the latency (BENCHMARKS.md, fourth measurement).
+# the number of kernels per denoising step or how they are scheduled, which sets the latency (BENCHMARKS.md,
+# fourth and seventh measurements). "base" is the package's sampler as shipped, with its own compiler options
+# (vidbot_jax.compile_options.SAMPLER); "serial" is the same without them ($VIDBOT_XLA_OPTIONS=none).
 VARIANTS: dict[str, tuple[list[str], str]] = {
     "base": (["--norm-impl", "fused"], ""),
+    "serial": (["--norm-impl", "fused"], ""),
     "sums": (["--norm-impl", "fused_sums"], ""),
     # every matrix product on cuBLAS (no Triton GEMM fusions, so no split-K reduction kernels after them)
     "no_triton_gemm": (["--norm-impl", "fused"], "--xla_gpu_enable_triton_gemm=false"),
@@ -38,6 +41,7 @@ VARIANTS: dict[str, tuple[list[str], str]] = {
                      "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_command_buffer_unroll_loops=true"),
     # reductions and their elementwise consumers as Triton block-level fusions
     "block_level": (["--norm-impl", "fused"], "--xla_gpu_experimental_enable_fusion_block_level_rewriter=true"),
+    # the package's compiler options as process-wide flags (how the seventh measurement found them)
     "concurrent_graph": (["--norm-impl", "fused"],
                          "--xla_gpu_command_buffer_scheduling_mode=CONCURRENT "
                          "--xla_gpu_graph_enable_concurrent_region=true"),
@@ -57,6 +61,8 @@ def run_variant(name: str, limit: float, repeats: int, profile: bool, python: st
     xla = " ".join(f for f in (os.environ.get("XLA_FLAGS", ""), flags) if f)
     if xla:
         env["XLA_FLAGS"] = xla
+    if name.startswith("serial"):
+        env["VIDBOT_XLA_OPTIONS"] = "none"
     row: dict = {"variant": name, "args": args, "xla_flags": flags}
     t0 = time.perf_counter()
     try:
@@ -88,8 +94,8 @@ def run_variant(name: str, limit: float, repeats: int, profile: bool, python: st
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", required=True, help="JSON-lines file the rows are appended to")
-    ap.add_argument("--variants", default="base,sums,no_triton_gemm,no_cublas_fallback,triton_gemm_any,"
-                                          "graph_unroll,block_level,concurrent_graph")
+    ap.add_argument("--variants", default="base,serial,sums,no_triton_gemm,triton_gemm_any,graph_unroll,"
+                                          "block_level")
     ap.add_argument("--limit", type=float, default=90.0, help="seconds per variant before it is cut")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--profile", action="store_true")

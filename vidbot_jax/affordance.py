@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from vidbot_jax import coarse, diffusion, fine, guidance, tsdf
+from vidbot_jax import coarse, compile_options, diffusion, fine, guidance, tsdf
 from vidbot_jax.guidance import _estimate_contact_normal
 from vidbot_jax.nn.sampling import bilinear_sample
 
@@ -266,7 +266,7 @@ def num_goal_candidates(config: AffordanceConfig) -> int:
     return config.readout.num_samples + len(config.goal_ray_scales)
 
 
-@partial(jax.jit, static_argnames=("config",))
+@partial(jax.jit, static_argnames=("config",), compiler_options=compile_options.SAMPLER)
 def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, goal_override=None,
              goal_condition=None, contact_condition=None, path=None) -> Affordance:
     b = obs.rgb.shape[0]
