@@ -18,6 +18,7 @@ views with at least one success per task, and prints the JSON summary.
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import os
 import sys
@@ -29,11 +30,15 @@ MATCHED_CONFIG = ("policy", "gripper", "exec", "checkpoint")
 
 
 def load_metrics(path: str) -> dict:
-    """A benchmark run's metrics.json (``path`` the file or its run folder)."""
-    file = os.path.join(path, "metrics.json") if os.path.isdir(path) else path
+    """A benchmark run's metrics.json (``path`` the file, gzipped or not, or its run folder)."""
+    file = path
+    if os.path.isdir(path):
+        file = os.path.join(path, "metrics.json")
+        if not os.path.isfile(file):  # committed runs are gzipped (experiments/runs/README.md)
+            file += ".gz"
     if not os.path.isfile(file):
-        raise FileNotFoundError(f"no benchmark metrics at {path!r} (expected a metrics.json or its folder)")
-    with open(file) as f:
+        raise FileNotFoundError(f"no benchmark metrics at {path!r} (expected a metrics.json[.gz] or its folder)")
+    with (gzip.open(file, "rt") if file.endswith(".gz") else open(file)) as f:
         m = json.load(f)
     if "config" not in m or "trials" not in m:
         raise ValueError(f"{file} is not a benchmark run's metrics.json (no 'config' / 'trials')")
