@@ -46,6 +46,8 @@ VARIANTS: dict[str, tuple[list[str], str]] = {
                          "--xla_gpu_command_buffer_scheduling_mode=CONCURRENT "
                          "--xla_gpu_graph_enable_concurrent_region=true"),
     "cublaslt": (["--norm-impl", "fused"], "--xla_gpu_enable_cublaslt=true"),
+    "unroll2": (["--norm-impl", "fused", "--unroll", "2"], ""),
+    "serial_unroll2": (["--norm-impl", "fused", "--unroll", "2"], ""),
 }
 
 
