@@ -6,9 +6,9 @@ ignores the GPU's).
 
 ``SAMPLER``: the guided sampler's denoising loop body runs on the GPU as one CUDA graph of about 350 small
 kernels per step (BENCHMARKS.md, fourth and seventh measurements). Scheduled concurrently, independent kernels
-of the U-Net's forward and backward passes (the residual branch, the two GroupNorm reductions) overlap: on an
-H100 one observation took 97.9-98.4 ms against 101.2 ms serialised. ``$VIDBOT_XLA_OPTIONS=none`` turns them off,
-for comparisons.
+of the U-Net's forward and backward passes (the residual branch, the two GroupNorm reductions) overlap: on two
+H100s one observation took 3-5 % less (97.9-102.0 ms against 101.2-103.7 ms serialised). The setting changes
+only the schedule, not what is computed. ``$VIDBOT_XLA_OPTIONS=none`` turns them off, for comparisons.
 """
 
 from __future__ import annotations

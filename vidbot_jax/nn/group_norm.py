@@ -17,7 +17,8 @@ its number of small kernels (BENCHMARKS.md, fourth measurement), so this is a sp
 ``"fused_sums"`` is the same closed form with every group statistic computed as per-channel sums (one reduction
 over the positions) added across the group's channels elementwise, so the group sum fuses into its consumer
 instead of being a second, tiny reduction kernel. It sums in another order than flax, so its forward values
-equal flax's to float rounding, not bitwise.
+equal flax's to float rounding, not bitwise. On an H100 it removed 18 of the sampler's 346 kernels per step but
+was not faster (BENCHMARKS.md, seventh measurement), so ``"fused"`` stays the faster choice.
 """
 
 from __future__ import annotations
