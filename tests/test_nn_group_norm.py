@@ -40,17 +40,18 @@ def test_bfloat16_forward_is_bitwise_flax_and_output_dtype_follows():
     assert fused32.apply(p, x).dtype == ref32.apply(p, x).dtype == jnp.float32
 
 
+def _grads(m, p, x, w):
+    """(d/dparams, d/dx) of sum(sin(m(x)) * w): a nonlinear loss, so every derivative term is exercised."""
+    loss = lambda p, x: jnp.sum(jnp.sin(m.apply(p, x)) * w)  # noqa: E731
+    return jax.jit(jax.grad(loss, argnums=(0, 1)))(p, x)
+
+
 def test_reverse_mode_derivatives_equal_flax_autodiff():
     x = jnp.asarray(RNG.normal(0.3, 1.7, size=(3, 10, 8)), jnp.float32)
     w = jnp.asarray(RNG.normal(size=x.shape), jnp.float32)
     ref, fused = _modules(4)
     p = perturbed(ref.init(jax.random.PRNGKey(0), x), 3)
-
-    def grads(m):
-        loss = lambda p, x: jnp.sum(jnp.sin(m.apply(p, x)) * w)  # noqa: E731
-        return jax.jit(jax.grad(loss, argnums=(0, 1)))(p, x)
-
-    (gp_ref, gx_ref), (gp_fused, gx_fused) = grads(ref), grads(fused)
+    (gp_ref, gx_ref), (gp_fused, gx_fused) = _grads(ref, p, x, w), _grads(fused, p, x, w)
     np.testing.assert_allclose(gx_fused, gx_ref, rtol=1e-5, atol=1e-5)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5), gp_fused, gp_ref)
 
@@ -89,12 +90,7 @@ def test_channel_sums_form_equals_flax_to_rounding_and_its_derivatives():
     p = perturbed(ref.init(jax.random.PRNGKey(0), x), 4)
     assert jax.tree.structure(sums.init(jax.random.PRNGKey(0), x)) == jax.tree.structure(p)
     np.testing.assert_allclose(sums.apply(p, x), ref.apply(p, x), rtol=1e-5, atol=1e-5)
-
-    def grads(m):
-        loss = lambda p, x: jnp.sum(jnp.sin(m.apply(p, x)) * w)  # noqa: E731
-        return jax.jit(jax.grad(loss, argnums=(0, 1)))(p, x)
-
-    (gp_ref, gx_ref), (gp_sums, gx_sums) = grads(ref), grads(sums)
+    (gp_ref, gx_ref), (gp_sums, gx_sums) = _grads(ref, p, x, w), _grads(sums, p, x, w)
     np.testing.assert_allclose(gx_sums, gx_ref, rtol=1e-4, atol=1e-5)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5), gp_sums, gp_ref)
 
