@@ -18,7 +18,6 @@ two runs is refused. Writes ``<out-dir>/<timestamp>/{metrics.json, table.md, suc
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -27,7 +26,7 @@ from math import comb
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from pool_runs import load_metrics, trial_identity  # noqa: E402
+from pool_runs import load_metrics, parse_pool_args, trial_identity  # noqa: E402
 
 FULL = "vidbot"
 MATCHED_CONFIG = ("policies", "tasks", "gripper", "exec", "checkpoint")
@@ -119,11 +118,7 @@ def paired_table(paired: dict[str, dict]) -> str:
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("runs", nargs="+", help="ablation run folders or their metrics.json")
-    ap.add_argument("--protocol", default="extended", choices=("paper", "extended"))
-    ap.add_argument("--out-dir", default="results/ablation_pooled", help="'' to write nothing")
-    args = ap.parse_args(argv)
+    args = parse_pool_args(argv, __doc__, "ablation", "results/ablation_pooled")
     from envs.protocol import (
         ABLATION_NAMES,
         PAPER_TABLE2,

@@ -97,12 +97,17 @@ def views_with_success(records: list[dict]) -> dict[str, int]:
     return {tid: sum(views.values()) for tid, views in hit.items()}
 
 
-def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("runs", nargs="+", help="benchmark run folders or their metrics.json")
+def parse_pool_args(argv, doc: str, experiment: str, default_out: str) -> argparse.Namespace:
+    """The pooling scripts' command line: run folders, the protocol to pool, the output folder."""
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
+    ap.add_argument("runs", nargs="+", help=f"{experiment} run folders or their metrics.json")
     ap.add_argument("--protocol", default="extended", choices=("paper", "extended"))
-    ap.add_argument("--out-dir", default="results/pooled", help="'' to write nothing")
-    args = ap.parse_args(argv)
+    ap.add_argument("--out-dir", default=default_out, help="'' to write nothing")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> dict:
+    args = parse_pool_args(argv, __doc__, "benchmark", "results/pooled")
     from envs.protocol import (
         PAPER_TABLE1_TASKS,
         POLICY_PAPER_ROW,
