@@ -1,3 +1,5 @@
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -117,6 +119,36 @@ def test_path_guidance_pulls_the_samples_onto_a_reference_path(setup):
     b = diffusion.sample_jit(den, *args, setup["scene"], weights, jax.random.key(4), diffusion.SamplerConfig(**base))
     np.testing.assert_allclose(a.trajectories, b.trajectories, atol=1e-6)
     np.testing.assert_allclose(a.costs["path"], 0.0)
+
+
+def test_sampler_equals_a_step_by_step_reference_guided_at_k_ge_1_only(setup):
+    """The compiled sampler against a plain Python loop of the documented update (eq. 9): guidance through the
+    denoiser at k >= 1, none at the last step k = 0, which the sampler runs outside its loop."""
+    weights = guidance.GuidanceWeights(goal=100.0, collide=200.0, normal=10.0)
+    den = leaky_denoiser(setup["line_n"])
+    sch, nz, scene = setup["schedule"], setup["normalizer"], setup["scene"]
+    cfg = diffusion.SamplerConfig(num_samples=N, horizon=HORIZON, cfg_weight=0.0)
+    key = jax.random.key(11)
+    out = diffusion.sample_jit(den, sch, nz, scene, weights, key, cfg)
+
+    key_init, key_steps = jax.random.split(key)
+    pin = lambda t: t.at[:, 0, :].set(0.0)  # noqa: E731  (the contact is the cube's centre)
+    x0_of = lambda xk, k: jnp.clip(den(pin(xk), jnp.full((N,), k), jnp.ones((N,), bool)), -1, 1)  # noqa: E731
+    cost = lambda xk, k: jnp.sum(guidance.total_cost(nz.unnormalize(pin(x0_of(xk, k))), scene, weights)[0])  # noqa: E731
+    x = pin(jax.random.normal(key_init, (N, HORIZON, 3)))
+    for k in range(sch.num_steps - 1, -1, -1):
+        x0 = x0_of(x, k)
+        if k >= 1:
+            x0 = jnp.clip(x0 - cfg.guidance_scale * jax.grad(cost)(x, k), -1, 1)
+        mean, var = diffusion.posterior(sch, pin(x0), x, jnp.full((N,), k))
+        eps = jax.random.normal(jax.random.fold_in(key_steps, k), (N, HORIZON, 3))
+        x = pin(mean + (jnp.sqrt(var) if k > 0 else 0.0) * eps)
+    np.testing.assert_allclose(out.trajectories, nz.unnormalize(x), atol=1e-5)
+    # A one-step sampler is the last step alone: guidance changes nothing.
+    one = diffusion.cosine_schedule(1)
+    args = (den, one, nz, scene, weights, key)
+    np.testing.assert_array_equal(diffusion.sample_jit(*args, cfg).trajectories,
+                                  diffusion.sample_jit(*args, dataclasses.replace(cfg, guide=False)).trajectories)
 
 
 def test_same_key_same_samples_and_vmap_over_samples_equals_loop(setup):

@@ -1,6 +1,7 @@
 """DDPM for trajectories (§3.3.2, DESIGN §4): cosine schedule, forward process, posterior, and ONE sampler.
 
-The sampler is a jitted ``lax.scan`` over the K denoising steps. At every step it
+The sampler is a jitted ``lax.scan`` over the K denoising steps (the last, unguided one after the loop). At
+every step it
 1. predicts x0 with classifier-free guidance, ``x0 = (1 + w) x0_cond - w x0_uncond`` (the network predicts x0
    directly; the original's w = -0.7, i.e. 0.3 conditional + 0.7 unconditional);
 2. applies reconstruction guidance (eq. 9) for k >= 1: ``x0' = x0 - c s_k * grad_{x_k} J(x0(x_k))``, the
@@ -253,10 +254,10 @@ def sample(
         x0 = smooth(cfg_denoise(denoise_fn, x_k, k_vec, config.cfg_weight))
         return jnp.clip(x0, -1.0, 1.0) if config.clip_x0 else x0
 
-    def step(x_k, k_and_noise):
+    def step(x_k, k_and_noise, guided: bool = config.guide):
         k, eps = k_and_noise
         k_vec = jnp.full((n,), k, jnp.int32)
-        if config.guide and config.guide_wrt == "noisy":
+        if guided and config.guide_wrt == "noisy":
             # Sum over samples: each sample's cost depends on its own x_k only, so this is per-sample.
             (x0), vjp = jax.vjp(lambda xk: predict(pin(xk), k_vec), x_k)
             g_x0 = jax.grad(lambda z: jnp.sum(cost_of_normalised(pin(z))))(x0)
@@ -264,11 +265,10 @@ def sample(
         else:
             x0 = predict(pin(x_k), k_vec)
             # Through S as in the noisy case (S is symmetric away from the ends): the step stays smooth.
-            grad = smooth(jax.grad(lambda z: jnp.sum(cost_of_normalised(pin(z))))(x0)) if config.guide else None
-        if config.guide:
+            grad = smooth(jax.grad(lambda z: jnp.sum(cost_of_normalised(pin(z))))(x0)) if guided else None
+        if guided:
             scale = config.guidance_scale * (schedule.posterior_variance[k] if config.scale_by_variance else 1.0)
-            apply = (k >= 1).astype(x0.dtype)  # guidance at k >= 1 only (paper index k >= 2 is ours k >= 1)
-            x0 = x0 - apply * scale * grad
+            x0 = x0 - scale * grad
             if config.clip_x0:
                 x0 = jnp.clip(x0, -1.0, 1.0)
         x0 = pin(x0)
@@ -280,7 +280,11 @@ def sample(
     # Every step's noise drawn up front (step k's from fold_in(key, k)), so that the loop's body is only the
     # network, the guidance and the update.
     noise = jax.vmap(lambda k: jax.random.normal(jax.random.fold_in(key_steps, k), (n, h, 3), jnp.float32))(ks)
-    x, _ = jax.lax.scan(step, pin(x), (ks, noise), unroll=config.scan_unroll)
+    # Guidance applies at k >= 1 only (the paper's k >= 2), so the last step (k = 0) runs outside the loop
+    # without the guidance gradient: the same result as a guided step with zero step size, minus one backward
+    # pass through the denoiser.
+    x, _ = jax.lax.scan(step, pin(x), (ks[:-1], noise[:-1]), unroll=config.scan_unroll)
+    x, _ = step(x, (ks[-1], noise[-1]), guided=False)
     traj = normalizer.unnormalize(x)
     total, terms = guidance.total_cost(traj, scene, weights, config.cost_options)
     return SampleOutput(trajectories=traj, total_cost=total, costs=terms)
