@@ -1,17 +1,19 @@
 """The contact-normal estimator's angle error on the benchmark's scenes, per task and window size. JSON.
 
     python experiments/contact_normal_error.py [--tasks T02,T04,T05,T06,T09] [--seed 3] [--instances 2]
-        [--views 4] [--windows 7,15,31] [--jitter 0.01] [--samples 16]
+        [--views 4] [--windows 7,15,31] [--radii 0] [--jitter 0.01] [--samples 16]
 
 For each task instance and random view of the extended protocol (``envs.protocol.draw_views``), the true grasp
 point is taken as the contact. ``--samples`` points scattered around it (Gaussian, std ``--jitter`` metres)
 stand in for the contact predictor's samples. ``guidance.estimate_contact_normal`` then runs on the rendered
 depth, and the result is compared with the part's true outward normal at the grasp point. Both are in the camera
 frame, and the error is sign-free (J_normal is sign-invariant): the angle between the two lines, in degrees.
+Each setting is a window (pixels) and a radius (metres; 0: the whole window), keyed ``"<window>/<radius>"``.
 
-The predictions use ``AffordanceConfig.normal_window`` (7 px). The estimated normal sets J_normal's direction,
-the grasp frame of J_collide's hand points, and the executor's approach (``envs.learned``: approach =
--normal). Privileged (true grasp point), so it measures the estimator, not the contact predictor.
+The predictions use ``AffordanceConfig.normal_window`` (7 px) and ``normal_radius`` (0). The estimated
+normal sets J_normal's direction, the grasp frame of J_collide's hand points, and the executor's approach
+(``envs.learned``: approach = -normal). The contact is privileged (the true grasp point), so this measures the
+estimator, not the contact predictor.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--instances", type=int, default=2)
     ap.add_argument("--views", type=int, default=4, help="random views per instance")
     ap.add_argument("--windows", default="7,15,31", help="odd window sizes in pixels")
+    ap.add_argument("--radii", default="0", help="radii in metres (0: the whole window)")
     ap.add_argument("--jitter", type=float, default=0.01, help="std (m) of the contact samples around the grasp")
     ap.add_argument("--samples", type=int, default=16, help="contact samples per view")
     ap.add_argument("--gripper", default="franka")
@@ -40,6 +43,10 @@ def main(argv=None) -> dict:
     windows = [int(w) for w in args.windows.split(",")]
     if any(w < 3 or w % 2 == 0 for w in windows):
         raise SystemExit(f"--windows: odd sizes >= 3 expected; got {args.windows}")
+    radii = [float(r) for r in args.radii.split(",")]
+    if any(not np.isfinite(r) or r < 0 for r in radii):
+        raise SystemExit(f"--radii: finite numbers >= 0 expected; got {args.radii}")
+    settings = [(w, r) for w in windows for r in radii]
     if args.jitter < 0 or args.samples < 1 or args.views < 1:
         raise SystemExit("--jitter must be >= 0, --samples and --views >= 1")
 
@@ -55,7 +62,8 @@ def main(argv=None) -> dict:
     rng = np.random.default_rng(args.seed)
     specs = parse_tasks(args.tasks)
     seeds = instance_seeds(args.seed, args.instances)
-    errors: dict[str, dict[int, list[float]]] = {s.task_id: {w: [] for w in windows} for s in specs}
+    errors: dict[str, dict[str, list[float]]] = {s.task_id: {f"{w}/{r:g}": [] for w, r in settings}
+                                                 for s in specs}
     bar = tqdm(total=len(specs) * len(seeds), desc="render + estimate", unit="instance")
     for spec in specs:
         for iseed in seeds:
@@ -67,20 +75,21 @@ def main(argv=None) -> dict:
                 c, n = T[:3, :3] @ grasp + T[:3, 3], T[:3, :3] @ normal
                 n = n / np.linalg.norm(n)
                 pts = c + args.jitter * rng.standard_normal((args.samples, 3))
-                for w in windows:
+                for w, r in settings:
                     est = np.asarray(estimate_contact_normal(jnp.asarray(obs.depth), jnp.asarray(obs.K),
-                                                             jnp.asarray(pts, jnp.float32), window=w), np.float64)
+                                                             jnp.asarray(pts, jnp.float32), window=w, radius=r),
+                                     np.float64)
                     cos = abs(float(est @ n)) / max(float(np.linalg.norm(est)), 1e-12)
-                    errors[spec.task_id][w].append(float(np.degrees(np.arccos(min(cos, 1.0)))))
+                    errors[spec.task_id][f"{w}/{r:g}"].append(float(np.degrees(np.arccos(min(cos, 1.0)))))
             bar.update(1)
     bar.close()
-    summary = {t: {str(w): {"median_deg": float(np.median(e)), "mean_deg": float(np.mean(e)),
+    summary = {t: {key: {"median_deg": float(np.median(e)), "mean_deg": float(np.mean(e)),
                             "max_deg": float(np.max(e)), "within_10_deg": float(np.mean(np.asarray(e) <= 10.0)),
-                            "n": len(e)} for w, e in per.items()} for t, per in errors.items()}
+                            "n": len(e)} for key, e in per.items()} for t, per in errors.items()}
+    pooled = {key: np.asarray(sum((errors[t][key] for t in errors), [])) for key in next(iter(errors.values()))}
     out = {"config": vars(args), "per_task": summary,
-           "all": {str(w): {"median_deg": float(np.median(sum((errors[t][w] for t in errors), []))),
-                            "within_10_deg": float(np.mean(np.asarray(sum((errors[t][w] for t in errors), []))
-                                                           <= 10.0))} for w in windows}}
+           "all": {key: {"median_deg": float(np.median(e)), "within_10_deg": float(np.mean(e <= 10.0))}
+                   for key, e in pooled.items()}}
     print(json.dumps(out, indent=1))
     return out
 

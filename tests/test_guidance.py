@@ -187,6 +187,21 @@ def test_contact_normal_from_depth_of_tilted_plane():
     assert float(jnp.dot(n, contacts[0])) < 0  # faces the camera
 
 
+def test_contact_normal_radius_drops_points_across_a_depth_edge():
+    """A handle bar 4.6 cm in front of a door, contact samples on its front face (normal -z). A 7-pixel window
+    straddles the bar's edges and mixes in the door's points, which tilts the normal; with a 3 cm radius
+    around each sample only the bar's face counts."""
+    shapes = [raycast.Plane((0.0, 0.0, -1.0), -1.2), raycast.Box((0.0, 0.0, 1.16), (0.1, 0.006, 0.006))]
+    depth, _ = raycast.render_depth(shapes, np.asarray(K), H, W)
+    contacts = jnp.array([[x, y, 1.154] for x in (-0.04, 0.0, 0.04) for y in (-0.006, 0.006)], jnp.float32)
+    mixed = guidance.estimate_contact_normal(depth, K, contacts, window=7)
+    assert float(jnp.abs(mixed[2])) < 0.9  # more than 25 degrees off
+    bounded = guidance.estimate_contact_normal(depth, K, contacts, window=7, radius=0.03)
+    np.testing.assert_allclose(bounded, [0.0, 0.0, -1.0], atol=0.01)
+    with pytest.raises(ValueError, match="radius"):
+        guidance.estimate_contact_normal(depth, K, contacts, window=31, radius=-1.0)
+
+
 def test_contact_normal_two_means_picks_larger_cluster():
     # Two planes meeting at an edge: most contact samples on the front face (normal -z).
     shapes = [raycast.Box((0.0, 0.0, 1.2), (0.3, 0.3, 0.2))]

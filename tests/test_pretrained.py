@@ -70,3 +70,16 @@ def test_release_sampler_settings_apply_on_load_and_bad_ones_are_refused(tmp_pat
     (tmp_path / "release.json").write_text(json.dumps(man))
     with pytest.raises(ValueError, match="bad 'sampler' settings: smooth_sigma"):
         pretrained.load_release(tmp_path)
+
+
+def test_release_affordance_settings_apply_on_load_and_bad_ones_are_refused(tmp_path, params):
+    pretrained.save_release(tmp_path, params, CFG, affordance={"normal_window": 31, "normal_radius": 0.05})
+    cfg, _, man = pretrained.load_release(tmp_path)
+    assert (cfg.normal_window, cfg.normal_radius) == (31, 0.05)
+    assert cfg.guidance_resolution == CFG.guidance_resolution  # the other settings are the caller's
+    with pytest.raises(ValueError, match="not supported"):
+        pretrained.save_release(tmp_path / "b", params, CFG, affordance={"num_steps": 10})
+    man["affordance"] = {"normal_window": 8}
+    (tmp_path / "release.json").write_text(json.dumps(man))
+    with pytest.raises(ValueError, match="bad 'affordance' settings: normal_window must be an odd integer"):
+        pretrained.load_release(tmp_path)

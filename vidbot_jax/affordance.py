@@ -44,7 +44,10 @@ class AffordanceConfig:
     include_object_points: bool = False  # pick preset: the object's points travel with the gripper
     object_points: int = 2048
     hand_points: int = 2048  # points sampled on the embodiment's hand model for J_collide
-    normal_window: int = 7
+    normal_window: int = 7  # pixels: the depth window of the contact-normal PCA
+    # metres: only the window's points this close to a contact sample count (0: the whole window); see
+    # experiments/contact_normal_error.py for what the window and radius do to the normal's error
+    normal_radius: float = 0.0
     goal_ray_scales: tuple[float, ...] = (0.9, 0.95, 1.0, 1.05, 1.1)  # extra J_goal candidates on the goal ray
     collision_field_resolution: int = 32  # with sampler.cost_options.collision == "field"
     ablation: str = "full"
@@ -53,6 +56,10 @@ class AffordanceConfig:
         if self.ablation not in ABLATIONS:
             raise ValueError(f"ablation must be one of {ABLATIONS}; got {self.ablation!r}")
         fine.check_schedule(self.fine, self.num_steps)
+        if self.normal_window < 3 or self.normal_window % 2 == 0:
+            raise ValueError(f"normal_window must be an odd integer >= 3 (pixels); got {self.normal_window}")
+        if not (np.isfinite(self.normal_radius) and self.normal_radius >= 0):
+            raise ValueError(f"normal_radius must be a finite number >= 0 (metres); got {self.normal_radius}")
 
 
 def config_for_instruction(instruction: str, base: AffordanceConfig = AffordanceConfig()) -> tuple[
@@ -123,7 +130,8 @@ def _goal_candidates(goal: coarse.PointSet, scales: tuple[float, ...]) -> Array:
 def _observation_scene(obs, pred_c, pred_g, hand_grasp, key, cfg: AffordanceConfig, normal_override=None):
     """-> (guidance scene, normal, network TSDF) for one observation; ``normal_override``: optional
     ((3,) normal, () bool use) replacing the estimated one."""
-    normal, _ = _estimate_contact_normal(obs.depth, obs.K, pred_c.points, pred_c.depth_found, cfg.normal_window)
+    normal, _ = _estimate_contact_normal(obs.depth, obs.K, pred_c.points, pred_c.depth_found, cfg.normal_window,
+                                         cfg.normal_radius)
     if normal_override is not None:
         normal = jnp.where(normal_override[1], guidance.safe_unit(normal_override[0]), normal)
     cam_from_grasp = guidance.grasp_frame(pred_c.best, -normal)

@@ -399,8 +399,12 @@ def preset_for_instruction(instruction: str) -> GuidancePreset:
 # ----------------------------------------------------------------------------------------------------------
 
 
-def _patch_normals(points: Array, valid: Array, uv: Array, window: int) -> tuple[Array, Array]:
-    """PCA normals of the (window x window) neighbourhoods of pixels uv (C, 2) in the point map (H, W, 3)."""
+def _patch_normals(points: Array, valid: Array, uv: Array, window: int, centres: Array | None = None,
+                   radius: float = 0.0) -> tuple[Array, Array]:
+    """PCA normals of the (window x window) neighbourhoods of pixels uv (C, 2) in the point map (H, W, 3).
+
+    ``radius > 0`` (metres) with ``centres`` (C, 3): only the window's points within ``radius`` of the centre
+    count (a radius neighbourhood, as a point-cloud normal estimate would take, bounded by the window)."""
     h, w = valid.shape
     r = window // 2
     offs = jnp.arange(-r, r + 1)
@@ -410,7 +414,12 @@ def _patch_normals(points: Array, valid: Array, uv: Array, window: int) -> tuple
     ok = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
     ui, vi = jnp.clip(ui, 0, w - 1), jnp.clip(vi, 0, h - 1)
     P = points[vi, ui].reshape(uv.shape[0], -1, 3)
-    m = (ok & valid[vi, ui]).reshape(uv.shape[0], -1).astype(points.dtype)
+    m = (ok & valid[vi, ui]).reshape(uv.shape[0], -1)
+    if radius > 0:
+        if centres is None:
+            raise ValueError("radius > 0 needs the neighbourhoods' centres")
+        m = m & (jnp.sum((P - centres[:, None, :]) ** 2, -1) <= radius**2)
+    m = m.astype(points.dtype)
     cnt = jnp.sum(m, -1, keepdims=True)
     mu = jnp.sum(P * m[..., None], 1) / jnp.maximum(cnt, 1.0)
     X = (P - mu[:, None]) * m[..., None]
@@ -444,7 +453,8 @@ def _two_means(x: Array, valid: Array, iters: int = 10) -> tuple[Array, Array]:
 
 
 def estimate_contact_normal(
-    depth: Array, K: Array, contacts: Array, contact_valid: Array | None = None, window: int = 7
+    depth: Array, K: Array, contacts: Array, contact_valid: Array | None = None, window: int = 7,
+    radius: float = 0.0,
 ) -> Array:
     """Surface normal at the contact region (camera frame, unit, facing the camera).
 
@@ -459,6 +469,8 @@ def estimate_contact_normal(
       contacts: (C, 3) contact samples in the camera frame.
       contact_valid: optional (C,) mask.
       window: odd neighbourhood size in pixels.
+      radius: metres; > 0 keeps only the window's points within this distance of each contact sample
+        (0: the whole window).
     """
     geometry.check_depth(depth)
     geometry.check_intrinsics(K)
@@ -466,20 +478,22 @@ def estimate_contact_normal(
     _check_mask(contact_valid, np.shape(contacts)[0], "contact_valid")
     if window < 3 or window % 2 == 0:
         raise ValueError(f"window must be an odd integer >= 3; got {window}")
+    if not (np.isfinite(radius) and radius >= 0):
+        raise ValueError(f"radius must be a finite number >= 0 (metres); got {radius}")
     normal, ok = _estimate_contact_normal(
         jnp.asarray(depth, jnp.float32), jnp.asarray(K, jnp.float32), jnp.asarray(contacts, jnp.float32),
-        None if contact_valid is None else jnp.asarray(contact_valid, bool), window,
+        None if contact_valid is None else jnp.asarray(contact_valid, bool), window, float(radius),
     )
     if geometry._is_concrete(ok) and not bool(ok):
         raise ValueError("contacts: no valid depth around any contact sample's pixel (all depth 0 or off-image)")
     return normal
 
 
-@partial(jax.jit, static_argnames=("window",))
-def _estimate_contact_normal(depth, K, contacts, contact_valid, window):
+@partial(jax.jit, static_argnames=("window", "radius"))
+def _estimate_contact_normal(depth, K, contacts, contact_valid, window, radius=0.0):
     points = geometry.backproject_depth(depth, K)
     uv, front = geometry.project(contacts, K)
-    n, good = _patch_normals(points, depth > 0, uv, window)
+    n, good = _patch_normals(points, depth > 0, uv, window, contacts, radius)
     valid = good & front
     if contact_valid is not None:
         valid = valid & contact_valid

@@ -91,14 +91,18 @@ def init_params(config: AffordanceConfig, key: jax.Array) -> AffordanceParams:
 
 def save_release(directory: str | Path, params: AffordanceParams, config: AffordanceConfig,
                  info: dict[str, Any] | None = None, dtype: str = "float16",
-                 sampler: dict[str, Any] | None = None) -> dict[str, Any]:
+                 sampler: dict[str, Any] | None = None,
+                 affordance: dict[str, Any] | None = None) -> dict[str, Any]:
     """Writes the three models' parameters (``dtype``) and ``release.json``; returns the manifest.
 
     ``sampler``: settings of :class:`vidbot_jax.diffusion.SamplerConfig` that belong to these weights (e.g.
-    ``{"smooth_sigma": 2.0}``), applied by :func:`load_release` on top of the caller's sampler."""
+    ``{"smooth_sigma": 2.0}``), applied by :func:`load_release` on top of the caller's sampler.
+    ``affordance``: likewise for the ``RELEASE_AFFORDANCE_FIELDS`` of :class:`AffordanceConfig` (e.g.
+    ``{"normal_window": 31, "normal_radius": 0.05}``)."""
     from safetensors.numpy import save_file
 
     sampler = check_sampler_overrides(sampler or {})
+    affordance = check_affordance_overrides(affordance or {})
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     for old in d.glob("*.safetensors"):
@@ -131,6 +135,8 @@ def save_release(directory: str | Path, params: AffordanceParams, config: Afford
     }
     if sampler:
         manifest["sampler"] = sampler
+    if affordance:
+        manifest["affordance"] = affordance
     (d / RELEASE_FILE).write_text(json.dumps(manifest, indent=1))
     return manifest
 
@@ -147,10 +153,24 @@ def check_sampler_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
     return dict(overrides)
 
 
+# AffordanceConfig fields a release may set (its "affordance" section): inference settings outside the sampler.
+RELEASE_AFFORDANCE_FIELDS = ("normal_window", "normal_radius")
+
+
+def check_affordance_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
+    """A release's inference settings: ``RELEASE_AFFORDANCE_FIELDS`` only (validated by building a config)."""
+    unknown = sorted(set(overrides) - set(RELEASE_AFFORDANCE_FIELDS))
+    if unknown:
+        raise ValueError(f"release affordance settings {unknown} are not supported (known: "
+                         f"{list(RELEASE_AFFORDANCE_FIELDS)})")
+    dataclasses.replace(AffordanceConfig(), **overrides)  # raises on a bad value
+    return dict(overrides)
+
+
 def load_release(directory: str | Path | None = None,
                  base: AffordanceConfig = AffordanceConfig()) -> tuple[AffordanceConfig, AffordanceParams, dict]:
-    """-> (config with the release's model configs, and its sampler settings if it has any, on top of
-    ``base``; float32 parameters; manifest)."""
+    """-> (config with the release's model configs, and its sampler and affordance settings if it has any, on
+    top of ``base``; float32 parameters; manifest)."""
     from safetensors.numpy import load_file
 
     d = Path(directory) if directory is not None else default_release_dir()
@@ -173,6 +193,11 @@ def load_release(directory: str | Path | None = None,
         except (TypeError, ValueError) as e:
             raise ValueError(f"{path}: bad 'sampler' settings: {e}") from e
         config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, **overrides))
+    if manifest.get("affordance"):
+        try:
+            config = dataclasses.replace(config, **check_affordance_overrides(manifest["affordance"]))
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{path}: bad 'affordance' settings: {e}") from e
     trees = {}
     for name in MODELS:
         flat: dict[str, np.ndarray] = {}
