@@ -1,12 +1,14 @@
 """The contact-normal estimator's angle error on the benchmark's scenes, per task and window size. JSON.
 
     python experiments/contact_normal_error.py [--tasks T02,T04,T05,T06,T09] [--seed 3] [--instances 2]
-        [--views 4] [--windows 7,15,31] [--radii 0] [--jitter 0.01] [--samples 16]
+        [--views 4] [--windows 7,15,31] [--radii 0] [--jitter 0.01] [--samples 16] [--size 128x224]
 
 For each task instance and random view of the extended protocol (``envs.protocol.draw_views``), the true grasp
 point is taken as the contact. ``--samples`` points scattered around it (Gaussian, std ``--jitter`` metres)
-stand in for the contact predictor's samples. ``guidance.estimate_contact_normal`` then runs on the rendered
-depth, and the result is compared with the part's true outward normal at the grasp point. Both are in the camera
+stand in for the contact predictor's samples. ``guidance.estimate_contact_normal`` then runs on the depth at
+the size the model sees (``--size``: the goal predictor's input, 128 x 224 for the shipped release, resized as
+``envs.learned.model_observation`` does; ``render``: the rendered 256 x 448), and the result is compared
+with the part's true outward normal at the grasp point. Both are in the camera
 frame, and the error is sign-free (J_normal is sign-invariant): the angle between the two lines, in degrees.
 Each setting is a window (pixels) and a radius (metres; 0: the whole window), keyed ``"<window>/<radius>"``.
 
@@ -39,7 +41,16 @@ def main(argv=None) -> dict:
     ap.add_argument("--jitter", type=float, default=0.01, help="std (m) of the contact samples around the grasp")
     ap.add_argument("--samples", type=int, default=16, help="contact samples per view")
     ap.add_argument("--gripper", default="franka")
+    ap.add_argument("--size", default="128x224", help="HxW of the depth the normal is taken from, or 'render'")
     args = ap.parse_args(argv)
+    size = None
+    if args.size != "render":
+        try:
+            size = tuple(int(x) for x in args.size.lower().split("x"))
+        except ValueError:
+            size = ()
+        if len(size) != 2 or min(size) < 8:
+            raise SystemExit(f"--size: HxW (e.g. 128x224) or 'render' expected; got {args.size}")
     windows = [int(w) for w in args.windows.split(",")]
     if any(w < 3 or w % 2 == 0 for w in windows):
         raise SystemExit(f"--windows: odd sizes >= 3 expected; got {args.windows}")
@@ -57,6 +68,7 @@ def main(argv=None) -> dict:
     from envs.instance import build_task
     from envs.protocol import draw_views, instance_seeds
     from envs.tasks import parse_tasks
+    from vidbot_jax.coarse import resize_observation
     from vidbot_jax.guidance import estimate_contact_normal
 
     rng = np.random.default_rng(args.seed)
@@ -75,8 +87,11 @@ def main(argv=None) -> dict:
                 c, n = T[:3, :3] @ grasp + T[:3, 3], T[:3, :3] @ normal
                 n = n / np.linalg.norm(n)
                 pts = c + args.jitter * rng.standard_normal((args.samples, 3))
+                depth, K = obs.depth, obs.K
+                if size is not None and tuple(depth.shape) != size:
+                    _, depth, K, _ = resize_observation(obs.rgb, depth, K, size[0], size[1])
                 for w, r in settings:
-                    est = np.asarray(estimate_contact_normal(jnp.asarray(obs.depth), jnp.asarray(obs.K),
+                    est = np.asarray(estimate_contact_normal(jnp.asarray(depth), jnp.asarray(K),
                                                              jnp.asarray(pts, jnp.float32), window=w, radius=r),
                                      np.float64)
                     cos = abs(float(est @ n)) / max(float(np.linalg.norm(est)), 1e-12)
