@@ -30,6 +30,12 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
+def angle_stats(errors_deg: list[float]) -> dict:
+    e = np.asarray(errors_deg)
+    return {"median_deg": float(np.median(e)), "mean_deg": float(np.mean(e)), "max_deg": float(np.max(e)),
+            "within_10_deg": float(np.mean(e <= 10.0)), "n": len(e)}
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--tasks", default="T02,T04,T05,T06,T09", help="comma-separated task ids (articulated)")
@@ -51,18 +57,22 @@ def main(argv=None) -> dict:
             size = ()
         if len(size) != 2 or min(size) < 8:
             raise SystemExit(f"--size: HxW (e.g. 128x224) or 'render' expected; got {args.size}")
-    windows = [int(w) for w in args.windows.split(",")]
-    if any(w < 3 or w % 2 == 0 for w in windows):
-        raise SystemExit(f"--windows: odd sizes >= 3 expected; got {args.windows}")
-    radii = [float(r) for r in args.radii.split(",")]
-    if any(not np.isfinite(r) or r < 0 for r in radii):
-        raise SystemExit(f"--radii: finite numbers >= 0 expected; got {args.radii}")
-    settings = [(w, r) for w in windows for r in radii]
     if args.jitter < 0 or args.samples < 1 or args.views < 1:
         raise SystemExit("--jitter must be >= 0, --samples and --views >= 1")
 
     import jax.numpy as jnp
     from tqdm.auto import tqdm
+
+    from vidbot_jax.guidance import check_normal_neighbourhood
+
+    # "window/radius" -> (window px, radius m)
+    settings = {f"{int(w)}/{float(r):g}": (int(w), float(r)) for w in args.windows.split(",")
+                for r in args.radii.split(",")}
+    try:
+        for w, r in settings.values():
+            check_normal_neighbourhood(w, r)
+    except ValueError as e:
+        raise SystemExit(f"--windows / --radii: {e}") from None
 
     from envs.cameras import observe
     from envs.instance import build_task
@@ -74,8 +84,7 @@ def main(argv=None) -> dict:
     rng = np.random.default_rng(args.seed)
     specs = parse_tasks(args.tasks)
     seeds = instance_seeds(args.seed, args.instances)
-    errors: dict[str, dict[str, list[float]]] = {s.task_id: {f"{w}/{r:g}": [] for w, r in settings}
-                                                 for s in specs}
+    errors: dict[str, dict[str, list[float]]] = {s.task_id: {key: [] for key in settings} for s in specs}
     bar = tqdm(total=len(specs) * len(seeds), desc="render + estimate", unit="instance")
     for spec in specs:
         for iseed in seeds:
@@ -90,21 +99,17 @@ def main(argv=None) -> dict:
                 depth, K = obs.depth, obs.K
                 if size is not None and tuple(depth.shape) != size:
                     _, depth, K, _ = resize_observation(obs.rgb, depth, K, size[0], size[1])
-                for w, r in settings:
-                    est = np.asarray(estimate_contact_normal(jnp.asarray(depth), jnp.asarray(K),
-                                                             jnp.asarray(pts, jnp.float32), window=w, radius=r),
-                                     np.float64)
+                depth, K, pts = jnp.asarray(depth), jnp.asarray(K), jnp.asarray(pts, jnp.float32)
+                for key, (w, r) in settings.items():
+                    est = np.asarray(estimate_contact_normal(depth, K, pts, window=w, radius=r), np.float64)
                     cos = abs(float(est @ n)) / max(float(np.linalg.norm(est)), 1e-12)
-                    errors[spec.task_id][f"{w}/{r:g}"].append(float(np.degrees(np.arccos(min(cos, 1.0)))))
+                    errors[spec.task_id][key].append(float(np.degrees(np.arccos(min(cos, 1.0)))))
             bar.update(1)
     bar.close()
-    summary = {t: {key: {"median_deg": float(np.median(e)), "mean_deg": float(np.mean(e)),
-                            "max_deg": float(np.max(e)), "within_10_deg": float(np.mean(np.asarray(e) <= 10.0)),
-                            "n": len(e)} for key, e in per.items()} for t, per in errors.items()}
-    pooled = {key: np.asarray(sum((errors[t][key] for t in errors), [])) for key in next(iter(errors.values()))}
-    out = {"config": vars(args), "per_task": summary,
-           "all": {key: {"median_deg": float(np.median(e)), "within_10_deg": float(np.mean(e <= 10.0))}
-                   for key, e in pooled.items()}}
+    pooled = {key: sum((per[key] for per in errors.values()), []) for key in settings}
+    out = {"config": vars(args),
+           "per_task": {t: {key: angle_stats(e) for key, e in per.items()} for t, per in errors.items()},
+           "all": {key: angle_stats(e) for key, e in pooled.items()}}
     print(json.dumps(out, indent=1))
     return out
 

@@ -56,10 +56,7 @@ class AffordanceConfig:
         if self.ablation not in ABLATIONS:
             raise ValueError(f"ablation must be one of {ABLATIONS}; got {self.ablation!r}")
         fine.check_schedule(self.fine, self.num_steps)
-        if self.normal_window < 3 or self.normal_window % 2 == 0:
-            raise ValueError(f"normal_window must be an odd integer >= 3 (pixels); got {self.normal_window}")
-        if not (np.isfinite(self.normal_radius) and self.normal_radius >= 0):
-            raise ValueError(f"normal_radius must be a finite number >= 0 (metres); got {self.normal_radius}")
+        guidance.check_normal_neighbourhood(self.normal_window, self.normal_radius, prefix="normal_")
 
 
 def config_for_instruction(instruction: str, base: AffordanceConfig = AffordanceConfig()) -> tuple[

@@ -452,6 +452,15 @@ def _two_means(x: Array, valid: Array, iters: int = 10) -> tuple[Array, Array]:
     return centres, cnts[-1]
 
 
+def check_normal_neighbourhood(window: int, radius: float, prefix: str = "") -> None:
+    """ValueError unless ``window`` is an odd integer >= 3 (pixels) and ``radius`` a finite number >= 0 (metres);
+    ``prefix`` goes before the names in the message (e.g. ``"normal_"`` for the config's fields)."""
+    if window < 3 or window % 2 == 0:
+        raise ValueError(f"{prefix}window must be an odd integer >= 3 (pixels); got {window}")
+    if not (np.isfinite(radius) and radius >= 0):
+        raise ValueError(f"{prefix}radius must be a finite number >= 0 (metres); got {radius}")
+
+
 def estimate_contact_normal(
     depth: Array, K: Array, contacts: Array, contact_valid: Array | None = None, window: int = 7,
     radius: float = 0.0,
@@ -476,10 +485,7 @@ def estimate_contact_normal(
     geometry.check_intrinsics(K)
     _check_point_set(contacts, "contacts")
     _check_mask(contact_valid, np.shape(contacts)[0], "contact_valid")
-    if window < 3 or window % 2 == 0:
-        raise ValueError(f"window must be an odd integer >= 3; got {window}")
-    if not (np.isfinite(radius) and radius >= 0):
-        raise ValueError(f"radius must be a finite number >= 0 (metres); got {radius}")
+    check_normal_neighbourhood(window, radius)
     normal, ok = _estimate_contact_normal(
         jnp.asarray(depth, jnp.float32), jnp.asarray(K, jnp.float32), jnp.asarray(contacts, jnp.float32),
         None if contact_valid is None else jnp.asarray(contact_valid, bool), window, float(radius),

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -167,6 +167,17 @@ def check_affordance_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
     return dict(overrides)
 
 
+def _release_section(manifest: dict, name: str, check: Callable[[dict], dict], path: Path) -> dict[str, Any]:
+    """A manifest section's settings through ``check`` (``{}`` where absent); a bad one -> ValueError naming
+    the file."""
+    if not manifest.get(name):
+        return {}
+    try:
+        return check(manifest[name])
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: bad {name!r} settings: {e}") from e
+
+
 def load_release(directory: str | Path | None = None,
                  base: AffordanceConfig = AffordanceConfig()) -> tuple[AffordanceConfig, AffordanceParams, dict]:
     """-> (config with the release's model configs, and its sampler and affordance settings if it has any, on
@@ -187,17 +198,9 @@ def load_release(directory: str | Path | None = None,
         base, goal=_config_from_dict(coarse.GoalConfig, cfgs["goal"]),
         contact=_config_from_dict(coarse.ContactConfig, cfgs["contact"]),
         fine=_config_from_dict(fine.FineConfig, cfgs["fine"]))
-    if manifest.get("sampler"):
-        try:
-            overrides = check_sampler_overrides(manifest["sampler"])
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"{path}: bad 'sampler' settings: {e}") from e
-        config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, **overrides))
-    if manifest.get("affordance"):
-        try:
-            config = dataclasses.replace(config, **check_affordance_overrides(manifest["affordance"]))
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"{path}: bad 'affordance' settings: {e}") from e
+    sampler = _release_section(manifest, "sampler", check_sampler_overrides, path)
+    config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, **sampler),
+                                 **_release_section(manifest, "affordance", check_affordance_overrides, path))
     trees = {}
     for name in MODELS:
         flat: dict[str, np.ndarray] = {}
