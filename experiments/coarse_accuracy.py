@@ -13,10 +13,22 @@ on the paper protocol's observations and compares, in the observation camera fra
 - ``displacement_cm``: the error of (best goal - best contact) against the true (end - grasp point): what the
   trajectory is asked to do, independent of where it starts.
 
+- ``contact_box_u`` / ``true_box_u``: the horizontal position of the best contact's pixel / the true grasp
+  point's pixel in the object's box (0: its left edge, 1: its right edge), and ``box_u_error``, the distance
+  between the two (in box widths): a contact predictor that puts its mass on one side of the part whatever
+  the handle shows up here.
+
 Each figure is the median over ``--draws`` keys per view. Prints JSON (per view, per task, overall); ``--out``
-writes it.
+writes it, and ``--figure`` writes a PNG of every view (first draw): the part mask tinted, the contact samples
+(yellow), the best contact (red ring) and the true grasp point (green cross).
+
+``--protocol paper`` (default) takes the paper protocol's views of the scene ``--seed``; ``--protocol
+extended`` takes ``--instances`` instances (seeds ``seed * 1000 + i``) with ``--views-per-instance`` random
+views each (``envs.protocol.draw_views``, as the extended benchmark draws them).
 
     python experiments/coarse_accuracy.py --tasks T01,T02,T03,T04,T05,T06,T07,T08,T09 --draws 5
+    python experiments/coarse_accuracy.py --protocol extended --seed 3 --instances 2 --views-per-instance 4 \
+        --tasks T02,T04,T05,T06,T09 --figure contacts.png
 """
 
 from __future__ import annotations
@@ -33,13 +45,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 CM_PER_M = 100.0
 
 
-def view_errors(pred, contact_true: np.ndarray, goal_true: np.ndarray) -> dict:
-    """Errors (cm) of one batch-of-1 ``CoarsePrediction`` against the true grasp point and end point (3,)."""
+def view_errors(pred, contact_true: np.ndarray, goal_true: np.ndarray, K: np.ndarray, bbox: np.ndarray) -> dict:
+    """Errors (cm) of one batch-of-1 ``CoarsePrediction`` against the true grasp point and end point (3,), and
+    the in-box positions (box widths) of the best contact and the grasp point; ``K`` (3, 3) and ``bbox`` (4,)
+    are the model observation's."""
     cb = np.asarray(pred.contact.best[0], np.float64)
     cps = np.asarray(pred.contact.points[0], np.float64)
     gb = np.asarray(pred.goal.best[0], np.float64)
     on_ray = cb * (contact_true[2] / cb[2])
-    return {"contact_cm": CM_PER_M * float(np.linalg.norm(cb - contact_true)),
+    u0, _, u1, _ = (float(x) for x in np.asarray(bbox, np.float64))
+    box_u = (float(pred.contact.best_uv[0][0]) - u0) / max(u1 - u0, 1e-6)
+    p = np.asarray(K, np.float64) @ contact_true
+    true_u = (p[0] / p[2] - u0) / max(u1 - u0, 1e-6)
+    return {"contact_box_u": box_u, "true_box_u": float(true_u), "box_u_error": abs(box_u - float(true_u)),
+            "contact_cm": CM_PER_M * float(np.linalg.norm(cb - contact_true)),
             "contact_lateral_cm": CM_PER_M * float(np.linalg.norm(on_ray - contact_true)),
             "contact_depth_cm": CM_PER_M * float(cb[2] - contact_true[2]),
             "contact_min_cm": CM_PER_M * float(np.min(np.linalg.norm(cps - contact_true, axis=1))),
@@ -60,7 +79,41 @@ def jitted_coarse_stage(checkpoint: str | None):
                                                            contact_cfg=cfg.contact, readout=cfg.readout))
 
 
-METRICS = ("contact_cm", "contact_lateral_cm", "contact_depth_cm", "contact_min_cm", "goal_cm", "displacement_cm")
+METRICS = ("contact_cm", "contact_lateral_cm", "contact_depth_cm", "contact_min_cm", "goal_cm", "displacement_cm",
+           "contact_box_u", "true_box_u", "box_u_error")
+
+
+def contact_tile(obs, pred, contact_true: np.ndarray, label: str, scale: int = 2) -> np.ndarray:
+    """(scale H, scale W, 3) uint8: the model observation with the part mask tinted, the contact samples
+    (yellow), the best contact (red ring), the true grasp point (green cross) and ``label``."""
+    import cv2
+
+    img = np.asarray(obs.rgb[0]).astype(np.float32)
+    mask = np.asarray(obs.mask[0])
+    img[mask] = 0.6 * img[mask] + 0.4 * np.array([60.0, 90.0, 255.0])
+    h, w = mask.shape
+    img = cv2.resize(np.clip(img, 0, 255).astype(np.uint8), (scale * w, scale * h))
+    for u, v in np.asarray(pred.contact.uv[0]):
+        cv2.circle(img, (int(scale * u), int(scale * v)), scale, (255, 230, 0), -1)
+    bu, bv = np.asarray(pred.contact.best_uv[0])
+    cv2.circle(img, (int(scale * bu), int(scale * bv)), 3 * scale, (230, 0, 0), max(1, scale // 2 + 1))
+    p = np.asarray(obs.K[0], np.float64) @ contact_true
+    cv2.drawMarker(img, (int(scale * p[0] / p[2]), int(scale * p[1] / p[2])), (0, 220, 0), cv2.MARKER_CROSS,
+                   7 * scale, max(1, scale // 2 + 1))
+    cv2.putText(img, label, (3, 6 + 6 * scale), cv2.FONT_HERSHEY_SIMPLEX, 0.2 + 0.17 * scale, (255, 255, 255),
+                1 + scale // 2)
+    return img
+
+
+def save_tiles(tiles: list[np.ndarray], path: str, columns: int) -> None:
+    """Write equal-sized tiles as a grid PNG, ``columns`` per row (a short last row is padded black)."""
+    from vidbot_jax.viz import save_png
+
+    columns = max(1, min(columns, len(tiles)))
+    blank = np.zeros_like(tiles[0])
+    rows = [tiles[i:i + columns] + [blank] * (columns - len(tiles[i:i + columns]))
+            for i in range(0, len(tiles), columns)]
+    save_png(path, np.concatenate([np.concatenate(r, axis=1) for r in rows], axis=0))
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -79,9 +132,18 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=0, help="scene seed (as the benchmark's) and root key")
     ap.add_argument("--checkpoint", default=None, help="release folder (default: the shipped one)")
     ap.add_argument("--out", default="")
+    ap.add_argument("--protocol", default="paper", choices=("paper", "extended"))
+    ap.add_argument("--instances", type=int, default=2, help="instances per task (--protocol extended)")
+    ap.add_argument("--views-per-instance", type=int, default=4, help="random views (--protocol extended)")
+    ap.add_argument("--figure", default="", help="PNG of every view's contacts (first draw)")
+    ap.add_argument("--figure-scale", type=int, default=2, help="the figure's pixels per model-input pixel")
     args = ap.parse_args(argv)
     if args.draws < 1:
         raise ValueError(f"--draws must be >= 1; got {args.draws}")
+    if args.figure_scale < 1:
+        raise ValueError(f"--figure-scale must be >= 1; got {args.figure_scale}")
+    if args.views_per_instance < 1:
+        raise ValueError(f"--views-per-instance must be >= 1; got {args.views_per_instance}")
 
     import jax
     from tqdm.auto import tqdm
@@ -91,24 +153,43 @@ def main(argv=None) -> dict:
     from envs.evaluate import parse_views
     from envs.instance import build_task
     from envs.policies import oracle_affordance
+    from envs.protocol import draw_views, instance_seeds
     from envs.tasks import parse_tasks
 
     cfg, predict = jitted_coarse_stage(args.checkpoint)
     root = jax.random.PRNGKey(args.seed)
     rows = []
     specs, views = parse_tasks(args.tasks), parse_views(args.views)
+    tiles = []
     for ti, spec in enumerate(tqdm(specs, desc="coarse accuracy", unit="task")):
-        inst = build_task(spec.task_id, args.seed, "franka")
-        for v in views:
-            ob = observe(inst, v)
-            obs = learned.model_observation(ob, cfg.goal)
-            gt = oracle_affordance(inst, ob.cam_from_world)
-            c_true = np.asarray(gt.contact[0], np.float64)
-            g_true = np.asarray(gt.trajectory[0, -1], np.float64)
-            per = [view_errors(predict(obs, jax.random.fold_in(jax.random.fold_in(root, ti * 100 + v), k)),
-                               c_true, g_true) for k in range(args.draws)]
-            rows.append({"task": spec.task_id, "view": v,
-                         **{m: float(np.median([p[m] for p in per])) for m in METRICS}})
+        if args.protocol == "paper":
+            scenes = [(args.seed, build_task(spec.task_id, args.seed, "franka"), views)]
+        else:
+            scenes = []
+            for iseed in instance_seeds(args.seed, args.instances):
+                inst = build_task(spec.task_id, iseed, "franka")
+                scenes.append((iseed, inst, [vw for vw, _ in draw_views(inst, args.views_per_instance)]))
+        vi = 0  # the view's index within the task: its keys are fold_in(root, task * 100 + index)
+        for scene_seed, inst, scene_views in scenes:
+            for v in scene_views:
+                ob = observe(inst, v)
+                obs = learned.model_observation(ob, cfg.goal)
+                gt = oracle_affordance(inst, ob.cam_from_world)
+                c_true = np.asarray(gt.contact[0], np.float64)
+                g_true = np.asarray(gt.trajectory[0, -1], np.float64)
+                K, bbox = np.asarray(obs.K[0]), np.asarray(obs.bbox[0])
+                preds = [predict(obs, jax.random.fold_in(jax.random.fold_in(root, ti * 100 + vi), k))
+                         for k in range(args.draws)]
+                per = [view_errors(pr, c_true, g_true, K, bbox) for pr in preds]
+                rows.append({"task": spec.task_id, "scene_seed": scene_seed,
+                             "view": v if args.protocol == "paper" else vi,
+                             **{m: float(np.median([p[m] for p in per])) for m in METRICS}})
+                if args.figure:
+                    label = f"{spec.task_id} {scene_seed}/{vi} {per[0]['contact_cm']:.0f} cm"
+                    tiles.append(contact_tile(obs, preds[0], c_true, label, args.figure_scale))
+                vi += 1
+    if args.figure:
+        save_tiles(tiles, args.figure, columns=len(rows) // len(specs))
     per_task = {s.task_id: summarise([r for r in rows if r["task"] == s.task_id]) for s in specs}
     res = {"what": "coarse-stage errors on the benchmark scenes (cm, camera frame; medians over draws)",
            "config": vars(args), "per_task": per_task, "overall": summarise(rows), "rows": rows}

@@ -9,9 +9,15 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
 
 
+K = np.array([[100.0, 0.0, 50.0], [0.0, 100.0, 40.0], [0.0, 0.0, 1.0]])
+BBOX = np.array([30.0, 20.0, 70.0, 60.0])  # u0 v0 u1 v1: 40 px wide, centred on the principal point
+
+
 def _pred(best_contact, contact_points, best_goal):
+    p = K @ np.asarray(best_contact, np.float64)
     return SimpleNamespace(contact=SimpleNamespace(best=np.asarray([best_contact]),
-                                                   points=np.asarray([contact_points])),
+                                                   points=np.asarray([contact_points]),
+                                                   best_uv=np.asarray([p[:2] / p[2]])),
                            goal=SimpleNamespace(best=np.asarray([best_goal])))
 
 
@@ -21,12 +27,22 @@ def test_view_errors_in_cm_and_the_displacement_is_blind_to_a_shared_offset():
     c_true, g_true = np.array([0.0, 0.0, 1.0]), np.array([0.3, 0.0, 1.0])
     off = np.array([0.0, 0.1, 0.0])  # both predictions 10 cm off the same way
     e = coarse_accuracy.view_errors(_pred(c_true + off, [c_true + off, c_true + [0.02, 0, 0]], g_true + off),
-                                    c_true, g_true)
+                                    c_true, g_true, K, BBOX)
     assert abs(e["contact_cm"] - 10.0) < 1e-9 and abs(e["goal_cm"] - 10.0) < 1e-9
     assert abs(e["contact_min_cm"] - 2.0) < 1e-9
     assert e["displacement_cm"] < 1e-9
     assert abs(e["contact_lateral_cm"] - 10.0) < 1e-9 and abs(e["contact_depth_cm"]) < 1e-9  # same depth
-    behind = coarse_accuracy.view_errors(_pred(c_true * 1.05, [c_true], g_true), c_true, g_true)  # same pixel
+    behind = coarse_accuracy.view_errors(_pred(c_true * 1.05, [c_true], g_true), c_true, g_true, K, BBOX)
     assert behind["contact_lateral_cm"] < 1e-9 and abs(behind["contact_depth_cm"] - 5.0) < 1e-9
     s = coarse_accuracy.summarise([e, {**e, "contact_cm": 4.0}])
     assert s["n"] == 2 and s["contact_within_5cm"] == 1 and abs(s["median_contact_cm"] - 7.0) < 1e-9
+
+
+def test_view_errors_place_the_contact_and_the_grasp_in_the_object_box():
+    import coarse_accuracy
+
+    c_true, g_true = np.array([0.0, 0.0, 1.0]), np.array([0.3, 0.0, 1.0])  # pixel u = 50: the box's middle
+    right = np.array([0.15, 0.0, 1.0])  # pixel u = 65: 35/40 of the way across
+    e = coarse_accuracy.view_errors(_pred(right, [right], g_true), c_true, g_true, K, BBOX)
+    assert abs(e["true_box_u"] - 0.5) < 1e-9 and abs(e["contact_box_u"] - 0.875) < 1e-9
+    assert abs(e["box_u_error"] - 0.375) < 1e-9
