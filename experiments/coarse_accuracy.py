@@ -13,6 +13,9 @@ on the paper protocol's observations and compares, in the observation camera fra
 - ``displacement_cm``: the error of (best goal - best contact) against the true (end - grasp point): what the
   trajectory is asked to do, independent of where it starts.
 
+- ``contact_pixel_depth_cm`` / ``contact_window_front_cm``: the best contact pixel's own depth, and the
+  nearest depth in the read-out window around it (``ReadoutConfig.depth_window``), minus the true point's
+  (> 0: behind it);
 - ``contact_box_u`` / ``true_box_u``: the horizontal position of the best contact's pixel / the true grasp
   point's pixel in the object's box (0: its left edge, 1: its right edge), and ``box_u_error``, the distance
   between the two (in box widths): a contact predictor that puts its mass on one side of the part whatever
@@ -45,10 +48,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 CM_PER_M = 100.0
 
 
-def view_errors(pred, contact_true: np.ndarray, goal_true: np.ndarray, K: np.ndarray, bbox: np.ndarray) -> dict:
+def view_errors(pred, contact_true: np.ndarray, goal_true: np.ndarray, K: np.ndarray, bbox: np.ndarray,
+                depth: np.ndarray | None = None, window: int = 5) -> dict:
     """Errors (cm) of one batch-of-1 ``CoarsePrediction`` against the true grasp point and end point (3,), and
-    the in-box positions (box widths) of the best contact and the grasp point; ``K`` (3, 3) and ``bbox`` (4,)
-    are the model observation's."""
+    the in-box positions (box widths) of the best contact and the grasp point; ``K`` (3, 3), ``bbox`` (4,) and
+    the optional ``depth`` (H, W) metres are the model observation's. With ``depth``, also the best contact
+    pixel's own depth and the nearest depth in the ``window`` x ``window`` pixels around it, each minus the true
+    point's (cm; > 0: behind it), to tell a contact pixel off a protruding handle from a read-out that looks past
+    it."""
     cb = np.asarray(pred.contact.best[0], np.float64)
     cps = np.asarray(pred.contact.points[0], np.float64)
     gb = np.asarray(pred.goal.best[0], np.float64)
@@ -63,7 +70,20 @@ def view_errors(pred, contact_true: np.ndarray, goal_true: np.ndarray, K: np.nda
             "contact_depth_cm": CM_PER_M * float(cb[2] - contact_true[2]),
             "contact_min_cm": CM_PER_M * float(np.min(np.linalg.norm(cps - contact_true, axis=1))),
             "goal_cm": CM_PER_M * float(np.linalg.norm(gb - goal_true)),
-            "displacement_cm": CM_PER_M * float(np.linalg.norm((gb - cb) - (goal_true - contact_true)))}
+            "displacement_cm": CM_PER_M * float(np.linalg.norm((gb - cb) - (goal_true - contact_true))),
+            **({} if depth is None else _pixel_depths(pred, contact_true, depth, window))}
+
+
+def _pixel_depths(pred, contact_true: np.ndarray, depth: np.ndarray, window: int) -> dict:
+    d = np.asarray(depth, np.float64)
+    h, w = d.shape
+    u, v = (int(np.clip(np.round(float(x)), 0, n - 1)) for x, n in zip(pred.contact.best_uv[0], (w, h), strict=True))
+    r = window // 2
+    patch = d[max(v - r, 0):v + r + 1, max(u - r, 0):u + r + 1]
+    patch = patch[patch > 0]
+    z = float(contact_true[2])
+    return {"contact_pixel_depth_cm": CM_PER_M * (d[v, u] - z) if d[v, u] > 0 else float("nan"),
+            "contact_window_front_cm": CM_PER_M * (float(patch.min()) - z) if patch.size else float("nan")}
 
 
 def jitted_coarse_stage(checkpoint: str | None):
@@ -80,7 +100,7 @@ def jitted_coarse_stage(checkpoint: str | None):
 
 
 METRICS = ("contact_cm", "contact_lateral_cm", "contact_depth_cm", "contact_min_cm", "goal_cm", "displacement_cm",
-           "contact_box_u", "true_box_u", "box_u_error")
+           "contact_box_u", "true_box_u", "box_u_error", "contact_pixel_depth_cm", "contact_window_front_cm")
 
 
 def contact_tile(obs, pred, contact_true: np.ndarray, label: str, scale: int = 2) -> np.ndarray:
@@ -120,7 +140,9 @@ def summarise(rows: list[dict]) -> dict:
     """Medians of each metric over ``rows`` and how many rows have their best contact within 5 cm."""
     out = {"n": len(rows), "contact_within_5cm": int(sum(r["contact_cm"] <= 5.0 for r in rows))}
     for m in METRICS:
-        out[f"median_{m}"] = float(np.median([r[m] for r in rows])) if rows else float("nan")
+        vals = [r[m] for r in rows if m in r]  # the pixel-depth metrics need the depth (view_errors)
+        if vals or not rows:
+            out[f"median_{m}"] = float(np.nanmedian(vals)) if vals else float("nan")
     return out
 
 
@@ -180,10 +202,11 @@ def main(argv=None) -> dict:
                 K, bbox = np.asarray(obs.K[0]), np.asarray(obs.bbox[0])
                 preds = [predict(obs, jax.random.fold_in(jax.random.fold_in(root, ti * 100 + vi), k))
                          for k in range(args.draws)]
-                per = [view_errors(pr, c_true, g_true, K, bbox) for pr in preds]
+                per = [view_errors(pr, c_true, g_true, K, bbox, np.asarray(obs.depth[0]), cfg.readout.depth_window)
+                       for pr in preds]
                 rows.append({"task": spec.task_id, "scene_seed": scene_seed,
                              "view": v if args.protocol == "paper" else vi,
-                             **{m: float(np.median([p[m] for p in per])) for m in METRICS}})
+                             **{m: float(np.nanmedian([p[m] for p in per])) for m in METRICS}})
                 if args.figure:
                     label = f"{spec.task_id} {scene_seed}/{vi} {per[0]['contact_cm']:.0f} cm"
                     tiles.append(contact_tile(obs, preds[0], c_true, label, args.figure_scale))

@@ -46,3 +46,15 @@ def test_view_errors_place_the_contact_and_the_grasp_in_the_object_box():
     e = coarse_accuracy.view_errors(_pred(right, [right], g_true), c_true, g_true, K, BBOX)
     assert abs(e["true_box_u"] - 0.5) < 1e-9 and abs(e["contact_box_u"] - 0.875) < 1e-9
     assert abs(e["box_u_error"] - 0.375) < 1e-9
+
+
+def test_view_errors_read_the_contact_pixels_own_depth_and_the_nearest_in_its_window():
+    import coarse_accuracy
+
+    c_true, g_true = np.array([0.0, 0.0, 1.0]), np.array([0.3, 0.0, 1.0])
+    depth = np.full((80, 100), 1.05)  # a panel 5 cm behind the true point ...
+    depth[40, 52] = 1.0  # ... and the handle's front two pixels right of the contact pixel (50, 40)
+    e = coarse_accuracy.view_errors(_pred(c_true, [c_true], g_true), c_true, g_true, K, BBOX, depth, window=5)
+    assert abs(e["contact_pixel_depth_cm"] - 5.0) < 1e-9 and abs(e["contact_window_front_cm"]) < 1e-9
+    narrow = coarse_accuracy.view_errors(_pred(c_true, [c_true], g_true), c_true, g_true, K, BBOX, depth, window=3)
+    assert abs(narrow["contact_window_front_cm"] - 5.0) < 1e-9  # the handle is outside a 3 x 3 window
