@@ -11,8 +11,7 @@ on the paper protocol's observations and compares, in the observation camera fra
   lifted behind the true point, e.g. onto the panel behind a protruding handle);
 - ``goal_cm``: the best goal to the true path's end point;
 - ``displacement_cm``: the error of (best goal - best contact) against the true (end - grasp point): what the
-  trajectory is asked to do, independent of where it starts.
-
+  trajectory is asked to do, independent of where it starts;
 - ``contact_pixel_depth_cm`` / ``contact_window_front_cm``: the best contact pixel's own depth, and the
   nearest depth in the read-out window around it (``ReadoutConfig.depth_window``), minus the true point's
   (> 0: behind it);
@@ -46,6 +45,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 CM_PER_M = 100.0
+KEYS_PER_TASK = 100  # view keys fold_in(root, task index * KEYS_PER_TASK + view key index)
 
 
 def view_errors(pred, contact_true: np.ndarray, goal_true: np.ndarray, K: np.ndarray, bbox: np.ndarray,
@@ -141,8 +141,7 @@ def summarise(rows: list[dict]) -> dict:
     out = {"n": len(rows), "contact_within_5cm": int(sum(r["contact_cm"] <= 5.0 for r in rows))}
     for m in METRICS:
         vals = [r[m] for r in rows if m in r]  # the pixel-depth metrics need the depth (view_errors)
-        if vals or not rows:
-            out[f"median_{m}"] = float(np.nanmedian(vals)) if vals else float("nan")
+        out[f"median_{m}"] = float(np.nanmedian(vals)) if vals else float("nan")
     return out
 
 
@@ -166,6 +165,9 @@ def main(argv=None) -> dict:
         raise ValueError(f"--figure-scale must be >= 1; got {args.figure_scale}")
     if args.views_per_instance < 1:
         raise ValueError(f"--views-per-instance must be >= 1; got {args.views_per_instance}")
+    if args.protocol == "extended" and args.instances * args.views_per_instance > KEYS_PER_TASK:
+        raise ValueError(f"--instances x --views-per-instance must be <= {KEYS_PER_TASK} (each task's views take "
+                         f"keys task * {KEYS_PER_TASK} + index); got {args.instances * args.views_per_instance}")
 
     import jax
     from tqdm.auto import tqdm
@@ -191,7 +193,7 @@ def main(argv=None) -> dict:
             for iseed in instance_seeds(args.seed, args.instances):
                 inst = build_task(spec.task_id, iseed, "franka")
                 scenes.append((iseed, inst, [vw for vw, _ in draw_views(inst, args.views_per_instance)]))
-        vi = 0  # the view's index within the task: its keys are fold_in(root, task * 100 + index)
+        vi = 0  # the view's index within the task (extended: its key index; paper: the view number is)
         for scene_seed, inst, scene_views in scenes:
             for v in scene_views:
                 ob = observe(inst, v)
@@ -200,7 +202,8 @@ def main(argv=None) -> dict:
                 c_true = np.asarray(gt.contact[0], np.float64)
                 g_true = np.asarray(gt.trajectory[0, -1], np.float64)
                 K, bbox = np.asarray(obs.K[0]), np.asarray(obs.bbox[0])
-                preds = [predict(obs, jax.random.fold_in(jax.random.fold_in(root, ti * 100 + vi), k))
+                key_index = v if args.protocol == "paper" else vi
+                preds = [predict(obs, jax.random.fold_in(jax.random.fold_in(root, ti * KEYS_PER_TASK + key_index), k))
                          for k in range(args.draws)]
                 per = [view_errors(pr, c_true, g_true, K, bbox, np.asarray(obs.depth[0]), cfg.readout.depth_window)
                        for pr in preds]
