@@ -17,8 +17,7 @@ def demo(
     view: int = typer.Option(0, help="Evaluation viewpoint 0..2."),
     gripper: str = typer.Option("franka", help="franka | stretch | spot."),
     checkpoint: str = typer.Option(None, help="Release folder (default assets/checkpoints or $VIDBOT_CHECKPOINT)."),
-    num_samples: int = typer.Option(None, help="Trajectory samples N (default: 8 for the CPU demo; 0: the "
-                                               "release's N)."),
+    num_samples: int = typer.Option(None, help="Trajectory samples N (default and 0: the release's N, 40)."),
     collision: str = typer.Option(None, help="J_collide mode exact | field (default: field for the CPU demo; "
                                              "'release': the release's mode)."),
     key_seed: int = typer.Option(0, help="PRNG seed of the sampler."),

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-DEMO_NUM_SAMPLES = 8
+DEMO_NUM_SAMPLES = None  # the release's N (40): with 8, the shipped release's drawer was not pulled
 DEMO_COLLISION = "field"
 
 
