@@ -151,3 +151,30 @@ def test_robust_depth_ignores_holes_outliers_and_background():
                                      jnp.asarray(mask))
     np.testing.assert_allclose(np.asarray(z[:2]), [0.8, 0.8], atol=1e-6)  # (11, 5) straddles the edge
     assert not bool(found[2]) and float(z[2]) == pytest.approx(1.23)  # outside the image: fallback
+
+
+def test_front_depth_reads_a_handle_before_its_panel_where_the_median_reads_the_panel():
+    h, w = 20, 20
+    depth = np.full((h, w), 1.50, np.float32)  # the panel
+    depth[:, 10:12] = 1.47  # a 2-pixel handle standing 3 cm in front of it
+    depth[:, 16:] = 0.60  # something nearer, outside the object mask
+    depth[5, 5] = 0.0  # a hole
+    mask = np.zeros((h, w), bool)
+    mask[:, :16] = True
+    uv = jnp.array([[8.0, 10.0], [5.0, 5.0], [14.0, 10.0], [50.0, 50.0]])
+    args = (jnp.asarray(depth), uv, 5, 0.1, 10.0)
+    z_med, _ = heatmaps.robust_depth(*args, 3.0, 0.02, jnp.array(1.23), jnp.asarray(mask))
+    z, found = heatmaps.front_depth(*args, jnp.array(1.23), jnp.asarray(mask))
+    assert float(z_med[0]) == pytest.approx(1.50)  # 2 handle pixels of 25: the median is the panel
+    assert float(z[0]) == pytest.approx(1.47)  # the handle, two pixels away
+    assert float(z[1]) == pytest.approx(1.50)  # the hole is skipped
+    assert float(z[2]) == pytest.approx(1.50)  # the nearer background (column 16) is outside the mask
+    assert bool(found[0]) and not bool(found[3]) and float(z[3]) == pytest.approx(1.23)  # off the image: fallback
+
+
+def test_readout_config_refuses_an_unknown_contact_depth_mode():
+    from vidbot_jax import coarse
+
+    assert coarse.ReadoutConfig(contact_depth="front").contact_depth == "front"
+    with pytest.raises(ValueError, match="contact_depth must be one of"):
+        coarse.ReadoutConfig(contact_depth="nearest")

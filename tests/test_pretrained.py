@@ -83,3 +83,19 @@ def test_release_affordance_settings_apply_on_load_and_bad_ones_are_refused(tmp_
     (tmp_path / "release.json").write_text(json.dumps(man))
     with pytest.raises(ValueError, match="bad 'affordance' settings: normal_window must be an odd integer"):
         pretrained.load_release(tmp_path)
+
+
+def test_release_readout_settings_apply_on_load_and_bad_ones_are_refused(tmp_path, params):
+    pretrained.save_release(tmp_path, params, CFG, affordance={"readout": {"contact_depth": "front"}})
+    cfg, _, man = pretrained.load_release(tmp_path)
+    assert cfg.readout.contact_depth == "front"
+    assert cfg.readout.depth_window == CFG.readout.depth_window  # the other read-out settings are the caller's
+    assert pretrained.load_release(tmp_path, base=CFG)[0].readout.num_samples == CFG.readout.num_samples
+    with pytest.raises(ValueError, match=r"readout settings \['depth_window'\] are not supported"):
+        pretrained.save_release(tmp_path / "b", params, CFG, affordance={"readout": {"depth_window": 7}})
+    with pytest.raises(ValueError, match="must be a dict"):
+        pretrained.save_release(tmp_path / "c", params, CFG, affordance={"readout": "front"})
+    man["affordance"] = {"readout": {"contact_depth": "nearest"}}
+    (tmp_path / "release.json").write_text(json.dumps(man))
+    with pytest.raises(ValueError, match="bad 'affordance' settings: contact_depth must be one of"):
+        pretrained.load_release(tmp_path)

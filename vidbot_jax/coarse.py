@@ -26,7 +26,8 @@ skips: heatmap logit + vector field, in crop pixels.
 
 Read-out (:func:`predict_coarse`): keep the top 5% of each heatmap, draw pixels with probability proportional
 to it, fit a diagonal GMM by EM (4 components for contact, 1 for goal), draw 100 samples, and lift them: contact
-samples with the observed depth (robust window median, object mask preferred; fallback the start depth), goal
+samples with the observed depth (robust window median, object mask preferred, or with
+``ReadoutConfig.contact_depth = "front"`` the window's nearest depth; fallback the start depth), goal
 samples with the predicted depth. The best contact/goal is the sample of highest GMM density.
 """
 
@@ -154,6 +155,9 @@ class ContactConfig:
         return 2 ** (len(self.channels) - 1)
 
 
+CONTACT_DEPTH_MODES = ("median", "front")
+
+
 @dataclasses.dataclass(frozen=True)
 class ReadoutConfig:
     """Heatmap -> 3D points (DESIGN §3). Pixel quantities are in the heatmap's own pixels."""
@@ -171,6 +175,13 @@ class ReadoutConfig:
     max_depth_m: float = 10.0
     outlier_mads: float = 3.0
     outlier_floor_m: float = 0.02
+    # How a contact pixel's depth is read from the window: "median" (robust to outliers, the original's; on a
+    # protruding handle it reads the panel behind) | "front" (the nearest valid depth, heatmaps.front_depth).
+    contact_depth: str = "median"
+
+    def __post_init__(self):
+        if self.contact_depth not in CONTACT_DEPTH_MODES:
+            raise ValueError(f"contact_depth must be one of {CONTACT_DEPTH_MODES}; got {self.contact_depth!r}")
 
 
 def tiny_goal_config(height: int = 32, width: int = 56) -> GoalConfig:
@@ -536,7 +547,8 @@ def readout_goal(prob: Array, depth_residual: Array, d_s: Array, K: Array, key: 
 
 def readout_contact(prob: Array, window: CropWindow, depth: Array, mask: Array, d_s: Array, K: Array,
                     key: Array, r: ReadoutConfig) -> PointSet:
-    """Contact heatmap (S, S) in crop pixels -> contact PointSet lifted with the observed depth (robust).
+    """Contact heatmap (S, S) in crop pixels -> contact PointSet lifted with the observed depth (the window's
+    robust median, or its nearest valid value with ``r.contact_depth = "front"``).
 
     The contact lies on the visible object: crop pixels outside the image or the object mask get probability 0
     before the GMM fit (the network never sees them: its input is masked), unless that leaves nothing (then the
@@ -552,8 +564,11 @@ def readout_contact(prob: Array, window: CropWindow, depth: Array, mask: Array, 
     gmm, uv_crop, lp = _fit_and_sample(jnp.where(support, prob, 0.0), key, r.contact_components, r)
     uv = window.to_image(uv_crop)
     uv = jnp.stack([jnp.clip(uv[:, 0], -0.5, w - 0.5), jnp.clip(uv[:, 1], -0.5, h - 0.5)], axis=-1)
-    z, found = heatmaps.robust_depth(depth, uv, r.depth_window, r.min_depth_m, r.max_depth_m, r.outlier_mads,
-                                     r.outlier_floor_m, d_s, mask)
+    if r.contact_depth == "front":
+        z, found = heatmaps.front_depth(depth, uv, r.depth_window, r.min_depth_m, r.max_depth_m, d_s, mask)
+    else:
+        z, found = heatmaps.robust_depth(depth, uv, r.depth_window, r.min_depth_m, r.max_depth_m, r.outlier_mads,
+                                         r.outlier_floor_m, d_s, mask)
     pts = heatmaps.lift(uv, z, K)
     pix = jnp.round(uv).astype(jnp.int32)
     on_mask = mask[jnp.clip(pix[:, 1], 0, h - 1), jnp.clip(pix[:, 0], 0, w - 1)] & found

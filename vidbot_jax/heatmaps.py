@@ -238,6 +238,43 @@ def draw_top_pixels(heatmap: Array, key: Array, n_draws: int, top_fraction: floa
     return uv + jax.random.uniform(k_jit, uv.shape, minval=-0.5, maxval=0.5)
 
 
+def window_pixels(depth: Array, uv: Array, window: int, min_depth: float, max_depth: float,
+                  mask: Array | None = None) -> tuple[Array, Array]:
+    """The ``window x window`` depth values around ``round(uv)`` (N, 2) -> (values (N, window^2), valid (N,
+    window^2)). Valid: inside the image, depth in ``(min_depth, max_depth]`` (0 marks a hole) and, if ``mask``
+    (H, W) bool is given and any window pixel is in it, inside the mask."""
+    h, w = depth.shape
+    r = window // 2
+    offs = jnp.arange(-r, r + 1)
+    dv, du = jnp.meshgrid(offs, offs, indexing="ij")
+    c = jnp.round(uv).astype(jnp.int32)
+    us = c[:, 0:1] + du.reshape(1, -1)
+    vs = c[:, 1:2] + dv.reshape(1, -1)
+    inside = (us >= 0) & (us < w) & (vs >= 0) & (vs < h)
+    ui, vi = jnp.clip(us, 0, w - 1), jnp.clip(vs, 0, h - 1)
+    d = depth[vi, ui]
+    ok = inside & (d > min_depth) & (d <= max_depth)
+    if mask is not None:
+        in_mask = ok & mask[vi, ui]
+        ok = jnp.where(jnp.any(in_mask, axis=-1, keepdims=True), in_mask, ok)
+    return d, ok
+
+
+def front_depth(depth: Array, uv: Array, window: int, min_depth: float, max_depth: float, fallback: Array,
+                mask: Array | None = None) -> tuple[Array, Array]:
+    """The nearest valid depth in the ``window x window`` pixels around each ``round(uv)`` (N, 2) -> (z (N,)
+    metres, found (N,) bool); valid as in :func:`window_pixels` (the object mask preferred). ``fallback``
+    (scalar or (N,)) where the window has no valid pixel.
+
+    Unlike :func:`robust_depth`'s median this reads a thin part in front of a larger surface (a handle before
+    its panel) when the pixel lies just beside it; it has no outlier rejection, so it suits clean or
+    mask-gated depth (a flying pixel in front of the object wins)."""
+    d, ok = window_pixels(depth, uv, window, min_depth, max_depth, mask)
+    z = jnp.min(jnp.where(ok, d, jnp.inf), axis=-1)
+    found = jnp.any(ok, axis=-1)
+    return jnp.where(found, z, jnp.broadcast_to(fallback, z.shape)), found
+
+
 def masked_median(values: Array, mask: Array) -> tuple[Array, Array]:
     """Median of values[mask] along the last axis -> (median, count); median is 0 where count is 0."""
     n = jnp.sum(mask, axis=-1)
@@ -268,20 +305,7 @@ def robust_depth(
     outlier_floor_m)`` from m are dropped; z = median of the rest. ``fallback`` (scalar or (N,)) where the window
     has no valid pixel (``found`` False).
     """
-    h, w = depth.shape
-    r = window // 2
-    offs = jnp.arange(-r, r + 1)
-    dv, du = jnp.meshgrid(offs, offs, indexing="ij")
-    c = jnp.round(uv).astype(jnp.int32)
-    us = c[:, 0:1] + du.reshape(1, -1)
-    vs = c[:, 1:2] + dv.reshape(1, -1)
-    inside = (us >= 0) & (us < w) & (vs >= 0) & (vs < h)
-    ui, vi = jnp.clip(us, 0, w - 1), jnp.clip(vs, 0, h - 1)
-    d = depth[vi, ui]
-    ok = inside & (d > min_depth) & (d <= max_depth)
-    if mask is not None:
-        in_mask = ok & mask[vi, ui]
-        ok = jnp.where(jnp.any(in_mask, axis=-1, keepdims=True), in_mask, ok)
+    d, ok = window_pixels(depth, uv, window, min_depth, max_depth, mask)
     med, n = masked_median(d, ok)
     mad, _ = masked_median(jnp.abs(d - med[:, None]), ok)
     tol = jnp.maximum(outlier_mads * MAD_TO_STD * mad, outlier_floor_m)

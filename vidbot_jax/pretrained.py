@@ -98,7 +98,7 @@ def save_release(directory: str | Path, params: AffordanceParams, config: Afford
     ``sampler``: settings of :class:`vidbot_jax.diffusion.SamplerConfig` that belong to these weights (e.g.
     ``{"smooth_sigma": 2.0}``), applied by :func:`load_release` on top of the caller's sampler.
     ``affordance``: likewise for the ``RELEASE_AFFORDANCE_FIELDS`` of :class:`AffordanceConfig` (e.g.
-    ``{"normal_window": 31, "normal_radius": 0.05}``)."""
+    ``{"normal_window": 31, "normal_radius": 0.05, "readout": {"contact_depth": "front"}}``)."""
     from safetensors.numpy import save_file
 
     sampler = check_sampler_overrides(sampler or {})
@@ -153,18 +153,38 @@ def check_sampler_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
     return dict(overrides)
 
 
-# AffordanceConfig fields a release may set (its "affordance" section): inference settings outside the sampler.
-RELEASE_AFFORDANCE_FIELDS = ("normal_window", "normal_radius")
+# AffordanceConfig fields a release may set (its "affordance" section): inference settings outside the sampler;
+# "readout" holds the coarse.ReadoutConfig fields of RELEASE_READOUT_FIELDS.
+RELEASE_AFFORDANCE_FIELDS = ("normal_window", "normal_radius", "readout")
+RELEASE_READOUT_FIELDS = ("contact_depth",)
 
 
 def check_affordance_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
-    """A release's inference settings: ``RELEASE_AFFORDANCE_FIELDS`` only (validated by building a config)."""
+    """A release's inference settings: ``RELEASE_AFFORDANCE_FIELDS`` only, ``readout`` a dict of
+    ``RELEASE_READOUT_FIELDS`` (validated by building a config)."""
     unknown = sorted(set(overrides) - set(RELEASE_AFFORDANCE_FIELDS))
     if unknown:
         raise ValueError(f"release affordance settings {unknown} are not supported (known: "
                          f"{list(RELEASE_AFFORDANCE_FIELDS)})")
-    dataclasses.replace(AffordanceConfig(), **overrides)  # raises on a bad value
-    return dict(overrides)
+    out = dict(overrides)
+    if "readout" in out:
+        if not isinstance(out["readout"], dict):
+            raise ValueError(f"release affordance setting 'readout' must be a dict of {list(RELEASE_READOUT_FIELDS)}; "
+                             f"got {out['readout']!r}")
+        bad = sorted(set(out["readout"]) - set(RELEASE_READOUT_FIELDS))
+        if bad:
+            raise ValueError(f"release readout settings {bad} are not supported (known: "
+                             f"{list(RELEASE_READOUT_FIELDS)})")
+        out["readout"] = dict(out["readout"])
+    _apply_affordance_overrides(AffordanceConfig(), out)  # raises on a bad value
+    return out
+
+
+def _apply_affordance_overrides(config: AffordanceConfig, overrides: dict[str, Any]) -> AffordanceConfig:
+    flat = {k: v for k, v in overrides.items() if k != "readout"}
+    if "readout" in overrides:
+        flat["readout"] = dataclasses.replace(config.readout, **overrides["readout"])
+    return dataclasses.replace(config, **flat)
 
 
 def _release_section(manifest: dict, name: str, check: Callable[[dict], dict], path: Path) -> dict[str, Any]:
@@ -199,8 +219,9 @@ def load_release(directory: str | Path | None = None,
         contact=_config_from_dict(coarse.ContactConfig, cfgs["contact"]),
         fine=_config_from_dict(fine.FineConfig, cfgs["fine"]))
     sampler = _release_section(manifest, "sampler", check_sampler_overrides, path)
-    config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, **sampler),
-                                 **_release_section(manifest, "affordance", check_affordance_overrides, path))
+    config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, **sampler))
+    config = _apply_affordance_overrides(
+        config, _release_section(manifest, "affordance", check_affordance_overrides, path))
     trees = {}
     for name in MODELS:
         flat: dict[str, np.ndarray] = {}
