@@ -175,8 +175,9 @@ class ReadoutConfig:
     max_depth_m: float = 10.0
     outlier_mads: float = 3.0
     outlier_floor_m: float = 0.02
-    # How a contact pixel's depth is read from the window: "median" (robust to outliers, the original's; on a
-    # protruding handle it reads the panel behind) | "front" (the nearest valid depth, heatmaps.front_depth).
+    # How a contact pixel's depth is read from the window: "median" (robust to outliers, the original's; beside
+    # a protruding handle it reads the panel) | "front" (the nearest valid depth, heatmaps.front_depth). On the
+    # benchmark "front" attached far less (experiments/contact_attachment.py): the pixel lies beside the handle.
     contact_depth: str = "median"
 
     def __post_init__(self):
