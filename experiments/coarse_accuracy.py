@@ -86,6 +86,23 @@ def _pixel_depths(pred, contact_true: np.ndarray, depth: np.ndarray, window: int
             "contact_window_front_cm": CM_PER_M * (float(patch.min()) - z) if patch.size else float("nan")}
 
 
+def task_scenes(task_id: str, protocol: str, seed: int, views: list[int], instances: int,
+                views_per_instance: int) -> list[tuple]:
+    """-> [(scene seed, task instance, [views])] of one task: the paper protocol's ``views`` of scene ``seed``, or
+    (extended) ``instances`` instances (seeds ``seed * 1000 + i``) with ``views_per_instance`` random views each,
+    drawn as the extended benchmark draws them (``envs.protocol.draw_views``)."""
+    from envs.instance import build_task
+    from envs.protocol import draw_views, instance_seeds
+
+    if protocol == "paper":
+        return [(seed, build_task(task_id, seed, "franka"), list(views))]
+    out = []
+    for iseed in instance_seeds(seed, instances):
+        inst = build_task(task_id, iseed, "franka")
+        out.append((iseed, inst, [vw for vw, _ in draw_views(inst, views_per_instance)]))
+    return out
+
+
 def jitted_coarse_stage(checkpoint: str | None):
     """-> (release config, jitted ``predict(observation, key) -> CoarsePrediction``) of a release folder
     (None: the shipped one)."""
@@ -175,9 +192,7 @@ def main(argv=None) -> dict:
     from envs import learned
     from envs.cameras import observe
     from envs.evaluate import parse_views
-    from envs.instance import build_task
     from envs.policies import oracle_affordance
-    from envs.protocol import draw_views, instance_seeds
     from envs.tasks import parse_tasks
 
     cfg, predict = jitted_coarse_stage(args.checkpoint)
@@ -186,13 +201,7 @@ def main(argv=None) -> dict:
     specs, views = parse_tasks(args.tasks), parse_views(args.views)
     tiles = []
     for ti, spec in enumerate(tqdm(specs, desc="coarse accuracy", unit="task")):
-        if args.protocol == "paper":
-            scenes = [(args.seed, build_task(spec.task_id, args.seed, "franka"), views)]
-        else:
-            scenes = []
-            for iseed in instance_seeds(args.seed, args.instances):
-                inst = build_task(spec.task_id, iseed, "franka")
-                scenes.append((iseed, inst, [vw for vw, _ in draw_views(inst, args.views_per_instance)]))
+        scenes = task_scenes(spec.task_id, args.protocol, args.seed, views, args.instances, args.views_per_instance)
         vi = 0  # the view's index within the task (extended: its key index; paper: the view number is)
         for scene_seed, inst, scene_views in scenes:
             for v in scene_views:

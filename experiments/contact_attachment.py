@@ -84,16 +84,14 @@ def main(argv=None) -> dict:
         raise ValueError(f"--views-per-instance must be >= 1; got {args.views_per_instance}")
 
     import jax
-    from coarse_accuracy import KEYS_PER_TASK
+    from coarse_accuracy import KEYS_PER_TASK, task_scenes
     from tqdm.auto import tqdm
 
     from envs import learned
     from envs.cameras import observe
     from envs.evaluate import parse_views
     from envs.executor import Affordance, execute_cpu
-    from envs.instance import build_task
     from envs.policies import oracle_affordance
-    from envs.protocol import draw_views, instance_seeds
     from envs.tasks import parse_tasks
     from vidbot_jax import coarse, guidance
 
@@ -112,13 +110,8 @@ def main(argv=None) -> dict:
     rows = []
     specs = parse_tasks(args.tasks)
     for ti, spec in enumerate(tqdm(specs, desc="contact attachment", unit="task")):
-        if args.protocol == "paper":
-            scenes = [(args.seed, build_task(spec.task_id, args.seed, "franka"), parse_views(args.views))]
-        else:
-            scenes = []
-            for iseed in instance_seeds(args.seed, args.instances):
-                inst = build_task(spec.task_id, iseed, "franka")
-                scenes.append((iseed, inst, [vw for vw, _ in draw_views(inst, args.views_per_instance)]))
+        scenes = task_scenes(spec.task_id, args.protocol, args.seed, parse_views(args.views), args.instances,
+                             args.views_per_instance)
         vi = 0
         for scene_seed, inst, scene_views in scenes:
             for v in scene_views:
