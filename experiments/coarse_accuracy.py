@@ -86,34 +86,74 @@ def _pixel_depths(pred, contact_true: np.ndarray, depth: np.ndarray, window: int
             "contact_window_front_cm": CM_PER_M * (float(patch.min()) - z) if patch.size else float("nan")}
 
 
-def task_scenes(task_id: str, protocol: str, seed: int, views: list[int], instances: int,
-                views_per_instance: int) -> list[tuple]:
-    """-> [(scene seed, task instance, [views])] of one task: the paper protocol's ``views`` of scene ``seed``, or
-    (extended) ``instances`` instances (seeds ``seed * 1000 + i``) with ``views_per_instance`` random views each,
-    drawn as the extended benchmark draws them (``envs.protocol.draw_views``)."""
+def add_view_arguments(ap: argparse.ArgumentParser, draws: int, draws_help: str) -> None:
+    """The options that pick the benchmark views and the coarse-stage keys (this script's, and
+    ``contact_attachment.py``'s)."""
+    ap.add_argument("--tasks", default="T01,T02,T03,T04,T05,T06,T07,T08,T09")
+    ap.add_argument("--views", default="0,1,2", help="the paper protocol's views (--protocol paper)")
+    ap.add_argument("--draws", type=int, default=draws, help=draws_help)
+    ap.add_argument("--seed", type=int, default=0, help="scene seed (as the benchmark's) and root key")
+    ap.add_argument("--checkpoint", default=None, help="release folder (default: the shipped one)")
+    ap.add_argument("--out", default="")
+    ap.add_argument("--protocol", default="paper", choices=("paper", "extended"))
+    ap.add_argument("--instances", type=int, default=2, help="instances per task (--protocol extended)")
+    ap.add_argument("--views-per-instance", type=int, default=4, help="random views (--protocol extended)")
+
+
+def check_view_arguments(args: argparse.Namespace) -> None:
+    """ValueError naming the option where :func:`add_view_arguments`' options are out of range."""
+    if args.draws < 1:
+        raise ValueError(f"--draws must be >= 1; got {args.draws}")
+    if args.views_per_instance < 1:
+        raise ValueError(f"--views-per-instance must be >= 1; got {args.views_per_instance}")
+    if args.protocol == "extended" and args.instances * args.views_per_instance > KEYS_PER_TASK:
+        raise ValueError(f"--instances x --views-per-instance must be <= {KEYS_PER_TASK} (each task's views take "
+                         f"keys task * {KEYS_PER_TASK} + index); got {args.instances * args.views_per_instance}")
+
+
+def task_views(task_id: str, args: argparse.Namespace):
+    """Yields (scene seed, task instance, view, key index) of one task: the paper protocol's ``--views`` of scene
+    ``--seed`` (key index: the view number), or (extended) ``--instances`` instances (seeds ``seed * 1000 + i``)
+    with ``--views-per-instance`` random views each, drawn as the extended benchmark draws them
+    (``envs.protocol.draw_views``; key index: the view's position within the task)."""
+    from envs.evaluate import parse_views
     from envs.instance import build_task
     from envs.protocol import draw_views, instance_seeds
 
-    if protocol == "paper":
-        return [(seed, build_task(task_id, seed, "franka"), list(views))]
-    out = []
-    for iseed in instance_seeds(seed, instances):
+    if args.protocol == "paper":
+        inst = build_task(task_id, args.seed, "franka")
+        for v in parse_views(args.views):
+            yield args.seed, inst, v, v
+        return
+    i = 0
+    for iseed in instance_seeds(args.seed, args.instances):
         inst = build_task(task_id, iseed, "franka")
-        out.append((iseed, inst, [vw for vw, _ in draw_views(inst, views_per_instance)]))
-    return out
+        for v, _ in draw_views(inst, args.views_per_instance):
+            yield iseed, inst, v, i
+            i += 1
 
 
-def jitted_coarse_stage(checkpoint: str | None):
+def view_key(root, task_index: int, key_index: int, draw: int):
+    """The coarse-stage key of one draw of a view: ``fold_in(fold_in(root, task * KEYS_PER_TASK + index), draw)``."""
+    import jax
+
+    return jax.random.fold_in(jax.random.fold_in(root, task_index * KEYS_PER_TASK + key_index), draw)
+
+
+def jitted_coarse_stage(checkpoint: str | None, contact_depth: str | None = None):
     """-> (release config, jitted ``predict(observation, key) -> CoarsePrediction``) of a release folder
-    (None: the shipped one)."""
+    (None: the shipped one); ``contact_depth`` overrides the release's ``ReadoutConfig.contact_depth``."""
+    import dataclasses
+
     import jax
 
     from envs import learned
     from vidbot_jax import coarse
 
     cfg, params, _ = learned.load_model(checkpoint)
+    readout = cfg.readout if contact_depth is None else dataclasses.replace(cfg.readout, contact_depth=contact_depth)
     return cfg, jax.jit(lambda o, k: coarse.predict_coarse(params.goal, params.contact, o, k, goal_cfg=cfg.goal,
-                                                           contact_cfg=cfg.contact, readout=cfg.readout))
+                                                           contact_cfg=cfg.contact, readout=readout))
 
 
 METRICS = ("contact_cm", "contact_lateral_cm", "contact_depth_cm", "contact_min_cm", "goal_cm", "displacement_cm",
@@ -164,65 +204,43 @@ def summarise(rows: list[dict]) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tasks", default="T01,T02,T03,T04,T05,T06,T07,T08,T09")
-    ap.add_argument("--views", default="0,1,2")
-    ap.add_argument("--draws", type=int, default=5, help="keys per view (the figures are their medians)")
-    ap.add_argument("--seed", type=int, default=0, help="scene seed (as the benchmark's) and root key")
-    ap.add_argument("--checkpoint", default=None, help="release folder (default: the shipped one)")
-    ap.add_argument("--out", default="")
-    ap.add_argument("--protocol", default="paper", choices=("paper", "extended"))
-    ap.add_argument("--instances", type=int, default=2, help="instances per task (--protocol extended)")
-    ap.add_argument("--views-per-instance", type=int, default=4, help="random views (--protocol extended)")
+    add_view_arguments(ap, draws=5, draws_help="keys per view (the figures are their medians)")
     ap.add_argument("--figure", default="", help="PNG of every view's contacts (first draw)")
     ap.add_argument("--figure-scale", type=int, default=2, help="the figure's pixels per model-input pixel")
     args = ap.parse_args(argv)
-    if args.draws < 1:
-        raise ValueError(f"--draws must be >= 1; got {args.draws}")
+    check_view_arguments(args)
     if args.figure_scale < 1:
         raise ValueError(f"--figure-scale must be >= 1; got {args.figure_scale}")
-    if args.views_per_instance < 1:
-        raise ValueError(f"--views-per-instance must be >= 1; got {args.views_per_instance}")
-    if args.protocol == "extended" and args.instances * args.views_per_instance > KEYS_PER_TASK:
-        raise ValueError(f"--instances x --views-per-instance must be <= {KEYS_PER_TASK} (each task's views take "
-                         f"keys task * {KEYS_PER_TASK} + index); got {args.instances * args.views_per_instance}")
 
     import jax
     from tqdm.auto import tqdm
 
     from envs import learned
     from envs.cameras import observe
-    from envs.evaluate import parse_views
     from envs.policies import oracle_affordance
     from envs.tasks import parse_tasks
 
     cfg, predict = jitted_coarse_stage(args.checkpoint)
     root = jax.random.PRNGKey(args.seed)
     rows = []
-    specs, views = parse_tasks(args.tasks), parse_views(args.views)
+    specs = parse_tasks(args.tasks)
     tiles = []
     for ti, spec in enumerate(tqdm(specs, desc="coarse accuracy", unit="task")):
-        scenes = task_scenes(spec.task_id, args.protocol, args.seed, views, args.instances, args.views_per_instance)
-        vi = 0  # the view's index within the task (extended: its key index; paper: the view number is)
-        for scene_seed, inst, scene_views in scenes:
-            for v in scene_views:
-                ob = observe(inst, v)
-                obs = learned.model_observation(ob, cfg.goal)
-                gt = oracle_affordance(inst, ob.cam_from_world)
-                c_true = np.asarray(gt.contact[0], np.float64)
-                g_true = np.asarray(gt.trajectory[0, -1], np.float64)
-                K, bbox = np.asarray(obs.K[0]), np.asarray(obs.bbox[0])
-                key_index = v if args.protocol == "paper" else vi
-                preds = [predict(obs, jax.random.fold_in(jax.random.fold_in(root, ti * KEYS_PER_TASK + key_index), k))
-                         for k in range(args.draws)]
-                per = [view_errors(pr, c_true, g_true, K, bbox, np.asarray(obs.depth[0]), cfg.readout.depth_window)
-                       for pr in preds]
-                rows.append({"task": spec.task_id, "scene_seed": scene_seed,
-                             "view": v if args.protocol == "paper" else vi,
-                             **{m: float(np.nanmedian([p[m] for p in per])) for m in METRICS}})
-                if args.figure:
-                    label = f"{spec.task_id} {scene_seed}/{vi} {per[0]['contact_cm']:.0f} cm"
-                    tiles.append(contact_tile(obs, preds[0], c_true, label, args.figure_scale))
-                vi += 1
+        for scene_seed, inst, v, key_index in task_views(spec.task_id, args):
+            ob = observe(inst, v)
+            obs = learned.model_observation(ob, cfg.goal)
+            gt = oracle_affordance(inst, ob.cam_from_world)
+            c_true = np.asarray(gt.contact[0], np.float64)
+            g_true = np.asarray(gt.trajectory[0, -1], np.float64)
+            K, bbox = np.asarray(obs.K[0]), np.asarray(obs.bbox[0])
+            preds = [predict(obs, view_key(root, ti, key_index, k)) for k in range(args.draws)]
+            per = [view_errors(pr, c_true, g_true, K, bbox, np.asarray(obs.depth[0]), cfg.readout.depth_window)
+                   for pr in preds]
+            rows.append({"task": spec.task_id, "scene_seed": scene_seed, "view": key_index,
+                         **{m: float(np.nanmedian([p[m] for p in per])) for m in METRICS}})
+            if args.figure:
+                label = f"{spec.task_id} {scene_seed}/{key_index} {per[0]['contact_cm']:.0f} cm"
+                tiles.append(contact_tile(obs, preds[0], c_true, label, args.figure_scale))
     if args.figure:
         save_tiles(tiles, args.figure, columns=len(rows) // len(specs))
     per_task = {s.task_id: summarise([r for r in rows if r["task"] == s.task_id]) for s in specs}

@@ -23,7 +23,6 @@ attaches within ``ExecConfig.attach_tol`` outside and ``attach_depth`` inside), 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -67,84 +66,58 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def main(argv=None) -> dict:
+    from coarse_accuracy import add_view_arguments, check_view_arguments, jitted_coarse_stage, task_views, view_key
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tasks", default="T01,T02,T03,T04,T05,T06,T07,T08,T09")
-    ap.add_argument("--views", default="0,1,2", help="the paper protocol's views (--protocol paper)")
-    ap.add_argument("--draws", type=int, default=2, help="coarse-stage keys per view")
-    ap.add_argument("--seed", type=int, default=0, help="scene seed (as the benchmark's) and root key")
-    ap.add_argument("--checkpoint", default=None, help="release folder (default: the shipped one)")
-    ap.add_argument("--protocol", default="paper", choices=("paper", "extended"))
-    ap.add_argument("--instances", type=int, default=2, help="instances per task (--protocol extended)")
-    ap.add_argument("--views-per-instance", type=int, default=4, help="random views (--protocol extended)")
-    ap.add_argument("--out", default="")
+    add_view_arguments(ap, draws=2, draws_help="coarse-stage keys per view")
     args = ap.parse_args(argv)
-    if args.draws < 1:
-        raise ValueError(f"--draws must be >= 1; got {args.draws}")
-    if args.views_per_instance < 1:
-        raise ValueError(f"--views-per-instance must be >= 1; got {args.views_per_instance}")
+    check_view_arguments(args)
 
     import jax
-    from coarse_accuracy import KEYS_PER_TASK, task_scenes
     from tqdm.auto import tqdm
 
     from envs import learned
     from envs.cameras import observe
-    from envs.evaluate import parse_views
     from envs.executor import Affordance, execute_cpu
     from envs.policies import oracle_affordance
     from envs.tasks import parse_tasks
-    from vidbot_jax import coarse, guidance
+    from vidbot_jax import guidance
 
-    if args.protocol == "extended" and args.instances * args.views_per_instance > KEYS_PER_TASK:
-        raise ValueError(f"--instances x --views-per-instance must be <= {KEYS_PER_TASK}; got "
-                         f"{args.instances * args.views_per_instance}")
-    cfg, params, _ = learned.load_model(args.checkpoint)
-
-    def stage(mode: str):
-        readout = dataclasses.replace(cfg.readout, contact_depth=mode)
-        return jax.jit(lambda o, k: coarse.predict_coarse(params.goal, params.contact, o, k, goal_cfg=cfg.goal,
-                                                          contact_cfg=cfg.contact, readout=readout))
-
-    predict = {"median": stage("median"), "front": stage("front")}
+    cfg, predict_median = jitted_coarse_stage(args.checkpoint, contact_depth="median")
+    _, predict_front = jitted_coarse_stage(args.checkpoint, contact_depth="front")
     root = jax.random.PRNGKey(args.seed)
     rows = []
     specs = parse_tasks(args.tasks)
     for ti, spec in enumerate(tqdm(specs, desc="contact attachment", unit="task")):
-        scenes = task_scenes(spec.task_id, args.protocol, args.seed, parse_views(args.views), args.instances,
-                             args.views_per_instance)
-        vi = 0
-        for scene_seed, inst, scene_views in scenes:
-            for v in scene_views:
-                ob = observe(inst, v)
-                obs = learned.model_observation(ob, cfg.goal)
-                gt = oracle_affordance(inst, ob.cam_from_world)
-                c_true = np.asarray(gt.contact[0], np.float64)
-                key_index = v if args.protocol == "paper" else vi
-                affs, meta = [], []
-                for k in range(args.draws):
-                    key = jax.random.fold_in(jax.random.fold_in(root, ti * KEYS_PER_TASK + key_index), k)
-                    pm, pf = predict["median"](obs, key), predict["front"](obs, key)
-                    normal = guidance.estimate_contact_normal(
-                        obs.depth[0], obs.K[0], pm.contact.points[0], pm.contact.depth_found[0],
-                        window=cfg.normal_window, radius=cfg.normal_radius)
-                    cs = variant_contacts(np.asarray(pm.contact.best[0], np.float64),
-                                          np.asarray(pf.contact.best[0], np.float64), c_true)
-                    for name in VARIANTS:
-                        affs.append(attachment_affordance(cs[name], np.asarray(normal), gt.trajectory[0]))
-                        meta.append((k, name, CM_PER_M * (cs[name][2] - c_true[2])))
-                batch = Affordance(contact=np.concatenate([a.contact for a in affs]),
-                                   approach=np.concatenate([a.approach for a in affs]),
-                                   trajectory=np.concatenate([a.trajectory for a in affs]))
-                res = execute_cpu(inst, batch, ob.cam_from_world)
-                per_draw: dict[int, dict] = {}
-                for j, (k, name, dz) in enumerate(meta):
-                    per_draw.setdefault(k, {})[name] = {
-                        "attached": bool(res.attached[j]), "success": bool(res.success[j]),
-                        "attach_sdf_cm": float(CM_PER_M * res.attach_sdf[j]), "depth_error_cm": float(dz)}
-                for k, r in per_draw.items():
-                    rows.append({"task": spec.task_id, "scene_seed": scene_seed,
-                                 "view": v if args.protocol == "paper" else vi, "draw": k, **r})
-                vi += 1
+        for scene_seed, inst, v, key_index in task_views(spec.task_id, args):
+            ob = observe(inst, v)
+            obs = learned.model_observation(ob, cfg.goal)
+            gt = oracle_affordance(inst, ob.cam_from_world)
+            c_true = np.asarray(gt.contact[0], np.float64)
+            affs, meta = [], []
+            for k in range(args.draws):
+                key = view_key(root, ti, key_index, k)
+                pm, pf = predict_median(obs, key), predict_front(obs, key)
+                normal = guidance.estimate_contact_normal(
+                    obs.depth[0], obs.K[0], pm.contact.points[0], pm.contact.depth_found[0],
+                    window=cfg.normal_window, radius=cfg.normal_radius)
+                cs = variant_contacts(np.asarray(pm.contact.best[0], np.float64),
+                                      np.asarray(pf.contact.best[0], np.float64), c_true)
+                for name in VARIANTS:
+                    affs.append(attachment_affordance(cs[name], np.asarray(normal), gt.trajectory[0]))
+                    meta.append((k, name, CM_PER_M * (cs[name][2] - c_true[2])))
+            batch = Affordance(contact=np.concatenate([a.contact for a in affs]),
+                               approach=np.concatenate([a.approach for a in affs]),
+                               trajectory=np.concatenate([a.trajectory for a in affs]))
+            res = execute_cpu(inst, batch, ob.cam_from_world)
+            per_draw: dict[int, dict] = {}
+            for j, (k, name, dz) in enumerate(meta):
+                per_draw.setdefault(k, {})[name] = {
+                    "attached": bool(res.attached[j]), "success": bool(res.success[j]),
+                    "attach_sdf_cm": float(CM_PER_M * res.attach_sdf[j]), "depth_error_cm": float(dz)}
+            for k, r in per_draw.items():
+                rows.append({"task": spec.task_id, "scene_seed": scene_seed,
+                             "view": key_index, "draw": k, **r})
     per_task = {s.task_id: summarise([r for r in rows if r["task"] == s.task_id]) for s in specs}
     out = {"what": "the coarse stage's contact + approach executed with the true path, per contact-depth "
                    "read-out (CPU MuJoCo)", "config": vars(args), "per_task": per_task,

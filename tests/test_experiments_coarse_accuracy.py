@@ -58,3 +58,20 @@ def test_view_errors_read_the_contact_pixels_own_depth_and_the_nearest_in_its_wi
     assert abs(e["contact_pixel_depth_cm"] - 5.0) < 1e-9 and abs(e["contact_window_front_cm"]) < 1e-9
     narrow = coarse_accuracy.view_errors(_pred(c_true, [c_true], g_true), c_true, g_true, K, BBOX, depth, window=3)
     assert abs(narrow["contact_window_front_cm"] - 5.0) < 1e-9  # the handle is outside a 3 x 3 window
+
+
+def test_view_options_out_of_range_are_refused_by_name():
+    import argparse
+
+    import coarse_accuracy as ca
+    import pytest
+
+    ap = argparse.ArgumentParser()
+    ca.add_view_arguments(ap, draws=2, draws_help="")
+    ca.check_view_arguments(ap.parse_args([]))  # the defaults are fine
+    for argv, word in ((["--draws", "0"], "--draws"), (["--views-per-instance", "0"], "--views-per-instance"),
+                       (["--protocol", "extended", "--instances", "11", "--views-per-instance", "10"],
+                        "--instances x --views-per-instance")):
+        with pytest.raises(ValueError, match=word):
+            ca.check_view_arguments(ap.parse_args(argv))
+    assert ap.parse_args(["--protocol", "extended", "--instances", "10", "--views-per-instance", "10"]).instances == 10
