@@ -17,14 +17,17 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def combine(metrics_files: list[str]) -> dict:
-    """-> {protocol: {policy: summary}} from benchmark metrics files (later files override earlier ones)."""
+    """-> {protocol: {policy: summary}} from benchmark metrics files, gzipped or not, or their run folders
+    (``pool_runs.load_metrics``; later files override earlier ones)."""
+    from pool_runs import load_metrics
+
     out: dict[str, dict] = {}
     for path in metrics_files:
-        with open(path) as f:
-            m = json.load(f)
+        m = load_metrics(path)
         pol = m["config"]["policy"]
         for proto, summary in m["protocols"].items():
             out.setdefault(proto, {})[pol] = summary
@@ -47,7 +50,8 @@ def paper_rows_markdown() -> str:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("metrics", nargs="+", help="metrics.json files of experiments/benchmark.py runs")
+    ap.add_argument("metrics", nargs="+",
+                    help="metrics.json[.gz] files (or run folders) of experiments/benchmark.py runs")
     ap.add_argument("--out-dir", default="results/table1")
     args = ap.parse_args(argv)
     from envs.protocol import PAPER_TABLE1, POLICY_PAPER_ROW, bar_plot, comparison_table

@@ -1,5 +1,6 @@
 """experiments/table1.py: benchmark runs of several policies -> one Table 1 (JSON, Markdown beside the paper, PNG)."""
 
+import gzip
 import json
 import os
 import sys
@@ -27,3 +28,10 @@ def test_table1_combines_policies_beside_the_paper(tmp_path):
     assert json.loads((tmp_path / "t1" / "table1.json").read_text())["sources"] == runs
     with pytest.raises(FileNotFoundError):
         table1.main([str(tmp_path / "missing.json"), "--out-dir", str(tmp_path / "t2")])
+    # committed runs are gzipped in their folders (experiments/runs/README.md): the same table from those
+    committed = tmp_path / "committed"
+    committed.mkdir()
+    with open(runs[0], "rb") as f, gzip.open(committed / "metrics.json.gz", "wb") as g:
+        g.write(f.read())
+    res_gz = table1.main([str(committed), runs[1], "--out-dir", str(tmp_path / "t3")])
+    assert res_gz["protocols"] == res["protocols"]

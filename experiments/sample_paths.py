@@ -1,0 +1,144 @@
+"""Every one of the model's N sampled trajectories per view, measured against the true path and executed.
+
+Table 1 executes only the best-ranked of the N trajectories a ``predict`` call draws. This diagnostic asks
+what the other N - 1 hold: for each view of the paper protocol (the first trial's key, as Table 1 draws it),
+it executes all N ranked samples from the model's own contact (CPU MuJoCo, ``envs.executor.execute_cpu``) and
+measures each one's displacement against the true path's (``envs.policies.oracle_affordance``):
+
+- ``direction_cos``: the cosine between the sample's and the true path's chord (end point - start);
+- ``length_ratio``: the chord lengths' ratio;
+- ``path_deviation_cm``: the largest distance of the sample's waypoints from the true path, both started at the
+  origin (``failure_split.path_deviation``);
+- ``backtrack_cm``: how far the sample first moves against the true chord; ``along_cm`` / ``lateral_cm``: its
+  progress along the true chord and its distance from the chord's line at every eighth of the horizon (and
+  ``true_along_cm``, the true path's progress);
+- the rollout's success, slip, collision, attachment, final DoF and peak grasp force.
+
+Per view it then reports whether the sample set holds a success at all (an oracle ranking's ceiling), the
+rank of the first success, and how well the ranking cost and the geometric errors separate the successes.
+
+    JAX_PLATFORMS=cpu MUJOCO_GL=egl python experiments/sample_paths.py --tasks T02,T07,T08 --out s.json
+
+Prints JSON; ``--out`` also writes it (rewritten after every view, so a run cut short keeps what it measured).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+ARTICULATED = "T01,T02,T03,T04,T05,T06,T07,T08,T09"
+
+
+def sample_geometry(traj: np.ndarray, true_traj: np.ndarray) -> dict:
+    """(H, 3) sampled and (H, 3) true trajectories (same frame, metres) -> the sample's displacement errors."""
+    from failure_split import path_deviation
+
+    dm, dg = traj - traj[0], true_traj - true_traj[0]
+    cm, cg = dm[-1], dg[-1]
+    lm, lg = float(np.linalg.norm(cm)), float(np.linalg.norm(cg))
+    u = cg / max(lg, 1e-12)
+    along = dm @ u  # (H,) progress along the true chord
+    lateral = np.linalg.norm(dm - along[:, None] * u, axis=1)
+    every = max(1, (len(dm) - 1) // 8)
+    return {"direction_cos": float(np.dot(cm, cg) / max(lm * lg, 1e-12)),
+            "length_ratio": lm / max(lg, 1e-12),
+            "path_deviation_cm": 100.0 * path_deviation(dm, dg),
+            "backtrack_cm": float(-100.0 * min(along.min(), 0.0)),
+            "along_cm": [round(100.0 * float(a), 1) for a in along[::every]],
+            "lateral_cm": [round(100.0 * float(a), 1) for a in lateral[::every]],
+            "true_along_cm": [round(100.0 * float(a), 1) for a in (dg @ u)[::every]]}
+
+
+def view_summary(rows: list[dict]) -> dict:
+    """One view's samples (ranked best first) -> whether any succeeds and what separates the successes."""
+    succ = np.array([r["success"] for r in rows])
+    out = {"n": len(rows), "successes": int(succ.sum()), "best_ranked_success": bool(succ[0]),
+           "first_success_rank": int(np.argmax(succ)) if succ.any() else None,
+           "right_direction": int(sum(r["direction_cos"] > 0.7 for r in rows)),
+           "best_ranked_direction_cos": rows[0]["direction_cos"]}
+    if succ.any() and not succ.all():
+        for k in ("total_cost", "path_deviation_cm", "direction_cos"):
+            v = np.array([r[k] for r in rows])
+            out[f"median_{k}_success"] = float(np.median(v[succ]))
+            out[f"median_{k}_failure"] = float(np.median(v[~succ]))
+    return out
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", default=ARTICULATED)
+    ap.add_argument("--views", default="0,1,2")
+    ap.add_argument("--seed", type=int, default=0, help="scene seed (Table 1's paper protocol: 0)")
+    ap.add_argument("--checkpoint", default=None, help="release folder (default: the shipped one)")
+    ap.add_argument("--out", default="")
+    args = ap.parse_args(argv)
+
+    import jax
+
+    from envs.cameras import observe
+    from envs.evaluate import parse_views
+    from envs.executor import Affordance, execute_cpu
+    from envs.instance import build_task
+    from envs.learned import predict_observation
+    from envs.policies import oracle_affordance
+    from envs.tasks import parse_tasks
+
+    specs = parse_tasks(args.tasks)
+    views = parse_views(args.views)
+    root = jax.random.PRNGKey(args.seed)
+    all_tasks = [s.task_id for s in parse_tasks("all")]
+    res: dict = {"what": "all N ranked samples per view, measured against the true path and executed (CPU)",
+                 "config": vars(args), "views": []}
+    t0 = time.time()
+    for spec in specs:
+        # Table 1 folds the task's index among all 13 into the root key, then the view
+        ti = all_tasks.index(spec.task_id)
+        inst = build_task(spec.task_id, args.seed, "franka")
+        for v in views:
+            obs = observe(inst, v)
+            view_key = jax.random.fold_in(jax.random.fold_in(root, ti), v)
+            aff = predict_observation(obs, view_key, trials=1, checkpoint=args.checkpoint)
+            traj = np.asarray(aff.trajectories[0], np.float32)  # (N, H, 3) ranked
+            n = traj.shape[0]
+            contact = np.asarray(aff.contact[0], np.float32)
+            approach = -np.asarray(aff.normal[0], np.float32)
+            env_aff = Affordance(contact=np.repeat(contact[None], n, 0), approach=np.repeat(approach[None], n, 0),
+                                 trajectory=traj)
+            r = execute_cpu(inst, env_aff, np.asarray(obs.cam_from_world))
+            gt = np.asarray(oracle_affordance(inst, obs.cam_from_world, H=traj.shape[1]).trajectory[0])
+            cost = np.asarray(aff.total_cost[0])
+            rows = []
+            for j in range(n):
+                rows.append({"rank": j, "total_cost": float(cost[j]), **sample_geometry(traj[j], gt),
+                             **{k: (bool(np.asarray(getattr(r, k))[j]) if k in ("success", "slip", "collision",
+                                                                                "attached")
+                                    else float(np.asarray(getattr(r, k))[j]))
+                                for k in ("success", "slip", "collision", "attached", "dof_final", "max_force")}})
+            summ = view_summary(rows)
+            res["views"].append({"task": spec.task_id, "view": v, **summ, "samples": rows})
+            print(json.dumps({"task": spec.task_id, "view": v, **summ, "elapsed_s": round(time.time() - t0)}),
+                  flush=True)
+            if args.out:
+                Path(args.out).write_text(json.dumps(res, indent=1))
+    vs = res["views"]
+    res["overall"] = {"views": len(vs), "best_ranked_success": sum(v["best_ranked_success"] for v in vs),
+                      "views_with_a_success": sum(v["successes"] > 0 for v in vs),
+                      "samples": sum(v["n"] for v in vs), "sample_successes": sum(v["successes"] for v in vs),
+                      "wall_s": round(time.time() - t0)}
+    if args.out:
+        Path(args.out).write_text(json.dumps(res, indent=1))
+    print(json.dumps(res["overall"]))
+    return res
+
+
+if __name__ == "__main__":
+    main()
