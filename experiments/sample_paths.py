@@ -6,6 +6,8 @@ it executes all N ranked samples from the model's own contact (CPU MuJoCo, ``env
 measures each one's displacement against the true path's (``envs.policies.oracle_affordance``):
 
 - ``direction_cos``: the cosine between the sample's and the true path's chord (end point - start);
+  ``normal_cos`` / ``true_normal_cos``: the sample's / the true chord's cosine with the contact normal that
+  J_normal uses;
 - ``length_ratio``: the chord lengths' ratio;
 - ``path_deviation_cm``: the largest distance of the sample's waypoints from the true path, both started at the
   origin (``failure_split.path_deviation``);
@@ -38,8 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 ARTICULATED = "T01,T02,T03,T04,T05,T06,T07,T08,T09"
 
 
-def sample_geometry(traj: np.ndarray, true_traj: np.ndarray) -> dict:
-    """(H, 3) sampled and (H, 3) true trajectories (same frame, metres) -> the sample's displacement errors."""
+def sample_geometry(traj: np.ndarray, true_traj: np.ndarray, normal: np.ndarray) -> dict:
+    """(H, 3) sampled and (H, 3) true trajectories and the (3,) contact normal (same frame, metres) -> the
+    sample's displacement errors."""
     from failure_split import path_deviation
 
     dm, dg = traj - traj[0], true_traj - true_traj[0]
@@ -50,6 +53,8 @@ def sample_geometry(traj: np.ndarray, true_traj: np.ndarray) -> dict:
     lateral = np.linalg.norm(dm - along[:, None] * u, axis=1)
     every = max(1, (len(dm) - 1) // 8)
     return {"direction_cos": float(np.dot(cm, cg) / max(lm * lg, 1e-12)),
+            "normal_cos": float(np.dot(cm, normal) / max(lm * float(np.linalg.norm(normal)), 1e-12)),
+            "true_normal_cos": float(np.dot(cg, normal) / max(lg * float(np.linalg.norm(normal)), 1e-12)),
             "length_ratio": lm / max(lg, 1e-12),
             "path_deviation_cm": 100.0 * path_deviation(dm, dg),
             "backtrack_cm": float(-100.0 * min(along.min(), 0.0)),
@@ -79,6 +84,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--views", default="0,1,2")
     ap.add_argument("--seed", type=int, default=0, help="scene seed (Table 1's paper protocol: 0)")
     ap.add_argument("--checkpoint", default=None, help="release folder (default: the shipped one)")
+    ap.add_argument("--ablation", default="full", help="full or a Table 2 variant (V1..V5)")
+    ap.add_argument("--normal-sign", default=None, choices=("waypoint", "trajectory"),
+                    help="J_normal's sign choice instead of the release's (guidance.normal_cost)")
+    ap.add_argument("--normal-soften", type=float, default=None,
+                    help="J_normal's softening (metres) instead of the release's (guidance.normal_cost)")
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
 
@@ -92,6 +102,17 @@ def main(argv=None) -> dict:
     from envs.policies import oracle_affordance
     from envs.tasks import parse_tasks
 
+    base_config = None
+    changes = {k: v for k, v in (("normal_sign", args.normal_sign), ("normal_soften", args.normal_soften))
+               if v is not None}
+    if changes:  # the release's own sampler settings, with J_normal's options replaced
+        import dataclasses
+
+        from envs.learned import load_model
+
+        cfg, _, _ = load_model(args.checkpoint)
+        base_config = dataclasses.replace(cfg, sampler=dataclasses.replace(
+            cfg.sampler, cost_options=dataclasses.replace(cfg.sampler.cost_options, **changes)))
     specs = parse_tasks(args.tasks)
     views = parse_views(args.views)
     root = jax.random.PRNGKey(args.seed)
@@ -106,7 +127,8 @@ def main(argv=None) -> dict:
         for v in views:
             obs = observe(inst, v)
             view_key = jax.random.fold_in(jax.random.fold_in(root, ti), v)
-            aff = predict_observation(obs, view_key, trials=1, checkpoint=args.checkpoint)
+            aff = predict_observation(obs, view_key, trials=1, checkpoint=args.checkpoint,
+                                      ablation=args.ablation, base_config=base_config)
             traj = np.asarray(aff.trajectories[0], np.float32)  # (N, H, 3) ranked
             n = traj.shape[0]
             contact = np.asarray(aff.contact[0], np.float32)
@@ -118,7 +140,8 @@ def main(argv=None) -> dict:
             cost = np.asarray(aff.total_cost[0])
             rows = []
             for j in range(n):
-                rows.append({"rank": j, "total_cost": float(cost[j]), **sample_geometry(traj[j], gt),
+                rows.append({"rank": j, "total_cost": float(cost[j]),
+                             **sample_geometry(traj[j], gt, -approach),
                              **{k: (bool(np.asarray(getattr(r, k))[j]) if k in ("success", "slip", "collision",
                                                                                 "attached")
                                     else float(np.asarray(getattr(r, k))[j]))

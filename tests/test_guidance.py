@@ -77,6 +77,50 @@ def test_normal_cost_zero_along_normal_and_finite_grad_at_zero_displacement():
     assert bool(jnp.isfinite(grad).all())
 
 
+def test_normal_cost_sign_per_trajectory_charges_a_start_against_the_path():
+    n = jnp.array([0.0, 0.6, 0.8])
+    start = jnp.array([0.1, 0.2, 1.0])
+    s = jnp.linspace(0.0, 0.3, 10)[:, None]
+    along = start + s * n
+    for sign in guidance.NORMAL_SIGNS:  # a path along +n or -n costs nothing either way
+        assert float(guidance.normal_cost(along[None], n, sign=sign)[0]) == pytest.approx(0.0, abs=1e-10)
+        assert float(guidance.normal_cost((2 * start - along)[None], n, sign=sign)[0]) == pytest.approx(
+            0.0, abs=1e-10)
+    # two waypoints (of 9 displacements) first step back along -n, then the path goes along +n
+    hook = along.at[1].set(start - 0.01 * n).at[2].set(start - 0.02 * n)
+    assert float(guidance.normal_cost(hook[None], n, sign="waypoint")[0]) == pytest.approx(0.0, abs=1e-6)
+    # one sign: each of the two costs ||-n - n||^2 = 4
+    assert float(guidance.normal_cost(hook[None], n, sign="trajectory")[0]) == pytest.approx(8.0 / 9.0, abs=1e-5)
+    grad = jax.grad(lambda x: guidance.normal_cost(x, n, sign="trajectory").sum())(hook[None])
+    assert bool(jnp.isfinite(grad).all()) and float(jnp.abs(grad[0, 1]).sum()) > 0.0
+    with pytest.raises(ValueError, match="normal_sign must be one of"):
+        guidance.normal_cost(hook[None], n, sign="both")
+    with pytest.raises(ValueError, match="normal_sign must be one of"):
+        guidance.CostOptions(normal_sign="per_step")
+    opts = guidance.CostOptions(normal_sign="trajectory")
+    assert guidance.CostOptions().normal_sign == "waypoint"  # the shipped release's measured setting
+    assert opts.normal_sign == "trajectory"
+
+
+def test_softened_normal_cost_bounds_the_first_waypoints_gradient():
+    n = jnp.array([0.0, 0.0, 1.0])
+    start = jnp.array([0.1, 0.2, 1.0])
+    s = jnp.linspace(0.0, 0.3, 31)[:, None]
+    far = start + s * jnp.array([0.0, 0.6, 0.8])  # 37 degrees off the normal
+    exact = float(guidance.normal_cost(far[None], n)[0])
+    # far from the start the softened direction is the unit one; near it the terms shrink towards 1
+    assert float(guidance.normal_cost(far[None], n, soften=1e-4)[0]) == pytest.approx(exact, rel=1e-3)
+    # a waypoint 1 mm from the start, 45 degrees off n: its gradient is ~1 / |d| exact, ~1 / soften softened
+    near = jnp.broadcast_to(start, (31, 3)).at[1:].set(far[1:]).at[1].set(start + 7.07e-4 * jnp.array([1.0, 0, 1.0]))
+    g_exact = jax.grad(lambda x: guidance.normal_cost(x, n).sum())(near[None])[0, 1]
+    g_soft = jax.grad(lambda x: guidance.normal_cost(x, n, soften=0.02).sum())(near[None])[0, 1]
+    assert float(jnp.linalg.norm(g_exact)) > 10 * float(jnp.linalg.norm(g_soft))
+    with pytest.raises(ValueError, match="soften must be >= 0"):
+        guidance.normal_cost(far[None], n, soften=-0.01)
+    with pytest.raises(ValueError, match="normal_soften must be >= 0"):
+        guidance.CostOptions(normal_soften=-1.0)
+
+
 def test_collision_cost_gradient_points_out_of_obstacle(box_volume):
     # One hand point, a trajectory whose later waypoints put it inside the box (front face at z = 0.85).
     start = jnp.array([0.05, 0.0, 0.7])

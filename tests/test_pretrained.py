@@ -70,6 +70,17 @@ def test_release_sampler_settings_apply_on_load_and_bad_ones_are_refused(tmp_pat
     (tmp_path / "release.json").write_text(json.dumps(man))
     with pytest.raises(ValueError, match="bad 'sampler' settings: smooth_sigma"):
         pretrained.load_release(tmp_path)
+    # the cost options a release may set, nested; the others stay the caller's
+    pretrained.save_release(tmp_path / "c", params, CFG, sampler={"cost_options": {"normal_sign": "trajectory"}})
+    cfg, _, _ = pretrained.load_release(tmp_path / "c")
+    assert cfg.sampler.cost_options.normal_sign == "trajectory"
+    assert cfg.sampler.cost_options.collision == CFG.sampler.cost_options.collision
+    with pytest.raises(ValueError, match="cost options \\['collision'\\] are not supported"):
+        pretrained.save_release(tmp_path / "d", params, CFG, sampler={"cost_options": {"collision": "field"}})
+    with pytest.raises(ValueError, match="normal_sign must be one of"):
+        pretrained.save_release(tmp_path / "e", params, CFG, sampler={"cost_options": {"normal_sign": "x"}})
+    with pytest.raises(ValueError, match="must be a dict"):
+        pretrained.save_release(tmp_path / "f", params, CFG, sampler={"cost_options": "trajectory"})
 
 
 def test_release_affordance_settings_apply_on_load_and_bad_ones_are_refused(tmp_path, params):

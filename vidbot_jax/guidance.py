@@ -201,11 +201,31 @@ def safe_unit(v: Array, eps: float = 1e-9) -> Array:
     return jnp.where(nonzero, v * inv, 0.0)
 
 
-def normal_cost(traj: Array, normal: Array, *, stop_start_gradient: bool = True) -> Array:
-    """J_normal (eq. 7): mean over h >= 2 of min_{s in {-1, 1}} ||unit(tau_h - tau_1) - s n||^2.
+NORMAL_SIGNS = ("waypoint", "trajectory")
 
-    Zero for a trajectory moving along +n or -n. A zero-length displacement contributes ||s n||^2 = 1 with a
-    finite (zero) gradient.
+
+def softened_unit(v: Array, scale: float) -> Array:
+    """v / sqrt(|v|^2 + scale^2): the unit vector where |v| >> scale, shrinking to 0 below it, with a gradient
+    bounded by 1 / scale (``safe_unit``'s grows as 1 / |v|)."""
+    return v * jax.lax.rsqrt(jnp.sum(v * v, axis=-1, keepdims=True) + scale * scale)
+
+
+def normal_cost(traj: Array, normal: Array, *, stop_start_gradient: bool = True, sign: str = "waypoint",
+                soften: float = 0.0) -> Array:
+    """J_normal (eq. 7): the mean over h >= 2 of ||unit(tau_h - tau_1) - s n||^2, s in {-1, 1}.
+
+    ``sign``: "waypoint" takes the best s for each waypoint (eq. 7 as the paper typesets it, min inside the
+    sum), so a waypoint may move along -n while the rest move along +n at no cost; "trajectory" takes one s
+    for the whole trajectory (min outside the mean, as DESIGN §5 records the original's code), so a start
+    against the trajectory's own direction along n costs up to 4 per waypoint.
+
+    ``soften`` (metres, 0: off, eq. 7): each displacement's direction is ``softened_unit(d, soften)`` instead
+    of d / |d|. The direction of a displacement of |d| has a gradient of about 1 / |d|, so without it the
+    first waypoints, a few millimetres from the start, take the largest guidance steps (measured in
+    experiments/README.md, thirty-ninth session: a jump along n at the start of the path).
+
+    Zero for a trajectory moving along +n or -n (without ``soften``). A zero-length displacement contributes
+    ||s n||^2 = 1 with a finite (zero) gradient.
 
     Args:
       traj: (..., H, 3).
@@ -213,11 +233,22 @@ def normal_cost(traj: Array, normal: Array, *, stop_start_gradient: bool = True)
     """
     check_trajectories(traj)
     geometry.check_last_dim(normal, 3, "normal")
+    check_normal_sign(sign)
+    if soften < 0:
+        raise ValueError(f"soften must be >= 0 (metres); got {soften}")
     n = safe_unit(normal)
-    u = safe_unit(_displacements(traj, stop_start_gradient))
+    d = _displacements(traj, stop_start_gradient)
+    u = softened_unit(d, soften) if soften > 0 else safe_unit(d)
     plus = jnp.sum((u - n) ** 2, axis=-1)
     minus = jnp.sum((u + n) ** 2, axis=-1)
+    if sign == "trajectory":
+        return jnp.minimum(jnp.mean(plus, axis=-1), jnp.mean(minus, axis=-1))
     return jnp.mean(jnp.minimum(plus, minus), axis=-1)
+
+
+def check_normal_sign(sign: str) -> None:
+    if sign not in NORMAL_SIGNS:
+        raise ValueError(f"normal_sign must be one of {NORMAL_SIGNS}; got {sign!r}")
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -249,10 +280,18 @@ class CostOptions:
     # term up in a table of displacements precomputed once per observation (GuidanceScene.collision_field), 40 x
     # 79 lookups per step instead of 40 x 79 x 2048 (an interpolation of the same function; see CollisionField).
     collision: str = "exact"
+    # J_normal's sign choice (normal_cost): "waypoint" per waypoint (the paper's eq. 7 as typeset; the shipped
+    # release's measured setting), "trajectory" one per trajectory (the original's code, DESIGN §5)
+    normal_sign: str = "waypoint"
+    # metres: J_normal's softened directions (normal_cost's ``soften``; 0 = eq. 7 as written)
+    normal_soften: float = 0.0
 
     def __post_init__(self):
         if self.collision not in ("exact", "field"):
             raise ValueError(f"collision must be 'exact' or 'field'; got {self.collision!r}")
+        check_normal_sign(self.normal_sign)
+        if self.normal_soften < 0:
+            raise ValueError(f"normal_soften must be >= 0 (metres); got {self.normal_soften}")
 
 
 @struct.dataclass
@@ -332,7 +371,8 @@ def total_cost(
     terms = {
         "goal": goal_cost(traj, scene.goals, scene.goal_valid),
         "collide": collide,
-        "normal": normal_cost(traj, scene.normal, stop_start_gradient=options.stop_start_gradient),
+        "normal": normal_cost(traj, scene.normal, stop_start_gradient=options.stop_start_gradient,
+                              sign=options.normal_sign, soften=options.normal_soften),
         "contact": contact_cost(traj, scene.contacts, scene.contact_valid),
     }
     total = (

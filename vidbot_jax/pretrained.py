@@ -141,16 +141,38 @@ def save_release(directory: str | Path, params: AffordanceParams, config: Afford
     return manifest
 
 
+# guidance.CostOptions fields a release's sampler section may set under "cost_options"
+RELEASE_COST_OPTION_FIELDS = ("normal_sign", "normal_soften")
+
+
 def check_sampler_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
-    """A release's sampler settings: scalar fields of ``SamplerConfig`` only (validated by building one)."""
+    """A release's sampler settings: scalar fields of ``SamplerConfig``, and ``cost_options`` a dict of
+    ``RELEASE_COST_OPTION_FIELDS`` (validated by building a config)."""
     scalar = {f.name for f in dataclasses.fields(diffusion.SamplerConfig)
               if f.type in ("int", "float", "bool", "str", int, float, bool, str)}
-    unknown = sorted(set(overrides) - scalar)
+    unknown = sorted(set(overrides) - scalar - {"cost_options"})
     if unknown:
-        raise ValueError(f"release sampler settings {unknown} are not scalar SamplerConfig fields "
-                         f"(known: {sorted(scalar)})")
-    dataclasses.replace(diffusion.SamplerConfig(), **overrides)  # raises on a bad value
-    return dict(overrides)
+        raise ValueError(f"release sampler settings {unknown} are not scalar SamplerConfig fields or "
+                         f"'cost_options' (known: {sorted(scalar)})")
+    out = dict(overrides)
+    if "cost_options" in out:
+        if not isinstance(out["cost_options"], dict):
+            raise ValueError(f"release sampler setting 'cost_options' must be a dict of "
+                             f"{list(RELEASE_COST_OPTION_FIELDS)}; got {out['cost_options']!r}")
+        bad = sorted(set(out["cost_options"]) - set(RELEASE_COST_OPTION_FIELDS))
+        if bad:
+            raise ValueError(f"release cost options {bad} are not supported (known: "
+                             f"{list(RELEASE_COST_OPTION_FIELDS)})")
+        out["cost_options"] = dict(out["cost_options"])
+    _apply_sampler_overrides(diffusion.SamplerConfig(), out)  # raises on a bad value
+    return out
+
+
+def _apply_sampler_overrides(config: diffusion.SamplerConfig, overrides: dict[str, Any]) -> diffusion.SamplerConfig:
+    flat = {k: v for k, v in overrides.items() if k != "cost_options"}
+    if "cost_options" in overrides:
+        flat["cost_options"] = dataclasses.replace(config.cost_options, **overrides["cost_options"])
+    return dataclasses.replace(config, **flat)
 
 
 # AffordanceConfig fields a release may set (its "affordance" section): inference settings outside the sampler;
@@ -219,7 +241,7 @@ def load_release(directory: str | Path | None = None,
         contact=_config_from_dict(coarse.ContactConfig, cfgs["contact"]),
         fine=_config_from_dict(fine.FineConfig, cfgs["fine"]))
     sampler = _release_section(manifest, "sampler", check_sampler_overrides, path)
-    config = dataclasses.replace(config, sampler=dataclasses.replace(config.sampler, **sampler))
+    config = dataclasses.replace(config, sampler=_apply_sampler_overrides(config.sampler, sampler))
     config = _apply_affordance_overrides(
         config, _release_section(manifest, "affordance", check_affordance_overrides, path))
     trees = {}
