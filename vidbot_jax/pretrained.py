@@ -154,25 +154,38 @@ def check_sampler_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"release sampler settings {unknown} are not scalar SamplerConfig fields or "
                          f"'cost_options' (known: {sorted(scalar)})")
-    out = dict(overrides)
-    if "cost_options" in out:
-        if not isinstance(out["cost_options"], dict):
-            raise ValueError(f"release sampler setting 'cost_options' must be a dict of "
-                             f"{list(RELEASE_COST_OPTION_FIELDS)}; got {out['cost_options']!r}")
-        bad = sorted(set(out["cost_options"]) - set(RELEASE_COST_OPTION_FIELDS))
-        if bad:
-            raise ValueError(f"release cost options {bad} are not supported (known: "
-                             f"{list(RELEASE_COST_OPTION_FIELDS)})")
-        out["cost_options"] = dict(out["cost_options"])
+    out = _checked_nested(overrides, "cost_options", RELEASE_COST_OPTION_FIELDS, "sampler", "cost options")
     _apply_sampler_overrides(diffusion.SamplerConfig(), out)  # raises on a bad value
     return out
 
 
-def _apply_sampler_overrides(config: diffusion.SamplerConfig, overrides: dict[str, Any]) -> diffusion.SamplerConfig:
-    flat = {k: v for k, v in overrides.items() if k != "cost_options"}
-    if "cost_options" in overrides:
-        flat["cost_options"] = dataclasses.replace(config.cost_options, **overrides["cost_options"])
+def _checked_nested(overrides: dict[str, Any], key: str, fields: tuple[str, ...], section: str,
+                    what: str) -> dict[str, Any]:
+    """A copy of a release section's ``overrides`` whose nested ``key`` (if present) is a dict of ``fields``
+    only; ValueError otherwise (``section`` and ``what`` name the two in the message)."""
+    out = dict(overrides)
+    if key in out:
+        if not isinstance(out[key], dict):
+            raise ValueError(f"release {section} setting {key!r} must be a dict of {list(fields)}; "
+                             f"got {out[key]!r}")
+        bad = sorted(set(out[key]) - set(fields))
+        if bad:
+            raise ValueError(f"release {what} {bad} are not supported (known: {list(fields)})")
+        out[key] = dict(out[key])
+    return out
+
+
+def _replace_nested(config, overrides: dict[str, Any], key: str):
+    """``dataclasses.replace(config, **overrides)`` with ``overrides[key]`` (a dict) replacing fields of
+    ``config.<key>`` rather than the whole field."""
+    flat = {k: v for k, v in overrides.items() if k != key}
+    if key in overrides:
+        flat[key] = dataclasses.replace(getattr(config, key), **overrides[key])
     return dataclasses.replace(config, **flat)
+
+
+def _apply_sampler_overrides(config: diffusion.SamplerConfig, overrides: dict[str, Any]) -> diffusion.SamplerConfig:
+    return _replace_nested(config, overrides, "cost_options")
 
 
 # AffordanceConfig fields a release may set (its "affordance" section): inference settings outside the sampler;
@@ -188,25 +201,13 @@ def check_affordance_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"release affordance settings {unknown} are not supported (known: "
                          f"{list(RELEASE_AFFORDANCE_FIELDS)})")
-    out = dict(overrides)
-    if "readout" in out:
-        if not isinstance(out["readout"], dict):
-            raise ValueError(f"release affordance setting 'readout' must be a dict of {list(RELEASE_READOUT_FIELDS)}; "
-                             f"got {out['readout']!r}")
-        bad = sorted(set(out["readout"]) - set(RELEASE_READOUT_FIELDS))
-        if bad:
-            raise ValueError(f"release readout settings {bad} are not supported (known: "
-                             f"{list(RELEASE_READOUT_FIELDS)})")
-        out["readout"] = dict(out["readout"])
+    out = _checked_nested(overrides, "readout", RELEASE_READOUT_FIELDS, "affordance", "readout settings")
     _apply_affordance_overrides(AffordanceConfig(), out)  # raises on a bad value
     return out
 
 
 def _apply_affordance_overrides(config: AffordanceConfig, overrides: dict[str, Any]) -> AffordanceConfig:
-    flat = {k: v for k, v in overrides.items() if k != "readout"}
-    if "readout" in overrides:
-        flat["readout"] = dataclasses.replace(config.readout, **overrides["readout"])
-    return dataclasses.replace(config, **flat)
+    return _replace_nested(config, overrides, "readout")
 
 
 def _release_section(manifest: dict, name: str, check: Callable[[dict], dict], path: Path) -> dict[str, Any]:
