@@ -38,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 ARTICULATED = "T01,T02,T03,T04,T05,T06,T07,T08,T09"
+ROLLOUT_FIELDS = ("success", "slip", "collision", "attached", "dof_final", "max_force")
 
 
 def sample_geometry(traj: np.ndarray, true_traj: np.ndarray, normal: np.ndarray) -> dict:
@@ -96,9 +97,9 @@ def main(argv=None) -> dict:
 
     from envs.cameras import observe
     from envs.evaluate import parse_views
-    from envs.executor import Affordance, execute_cpu
+    from envs.executor import execute_cpu
     from envs.instance import build_task
-    from envs.learned import predict_observation
+    from envs.learned import predict_observation, to_env_affordance
     from envs.policies import oracle_affordance
     from envs.tasks import parse_tasks
 
@@ -121,7 +122,7 @@ def main(argv=None) -> dict:
                  "config": vars(args), "views": []}
     t0 = time.time()
     for spec in specs:
-        # Table 1 folds the task's index among all 13 into the root key, then the view
+        # Table 1 (all 13 tasks) folds the task's index among them into the root key, then the view
         ti = all_tasks.index(spec.task_id)
         inst = build_task(spec.task_id, args.seed, "franka")
         for v in views:
@@ -129,23 +130,16 @@ def main(argv=None) -> dict:
             view_key = jax.random.fold_in(jax.random.fold_in(root, ti), v)
             aff = predict_observation(obs, view_key, trials=1, checkpoint=args.checkpoint,
                                       ablation=args.ablation, base_config=base_config)
-            traj = np.asarray(aff.trajectories[0], np.float32)  # (N, H, 3) ranked
-            n = traj.shape[0]
-            contact = np.asarray(aff.contact[0], np.float32)
-            approach = -np.asarray(aff.normal[0], np.float32)
-            env_aff = Affordance(contact=np.repeat(contact[None], n, 0), approach=np.repeat(approach[None], n, 0),
-                                 trajectory=traj)
+            n = int(np.shape(aff.trajectories)[1])
+            env_aff = to_env_affordance(aff, top_k=n)  # all N ranked samples from the view's contact
+            traj = np.asarray(env_aff.trajectory)  # (N, H, 3)
+            normal = -np.asarray(env_aff.approach[0])
             r = execute_cpu(inst, env_aff, np.asarray(obs.cam_from_world))
+            outcome = {k: np.asarray(getattr(r, k)) for k in ROLLOUT_FIELDS}
             gt = np.asarray(oracle_affordance(inst, obs.cam_from_world, H=traj.shape[1]).trajectory[0])
             cost = np.asarray(aff.total_cost[0])
-            rows = []
-            for j in range(n):
-                rows.append({"rank": j, "total_cost": float(cost[j]),
-                             **sample_geometry(traj[j], gt, -approach),
-                             **{k: (bool(np.asarray(getattr(r, k))[j]) if k in ("success", "slip", "collision",
-                                                                                "attached")
-                                    else float(np.asarray(getattr(r, k))[j]))
-                                for k in ("success", "slip", "collision", "attached", "dof_final", "max_force")}})
+            rows = [{"rank": j, "total_cost": float(cost[j]), **sample_geometry(traj[j], gt, normal),
+                     **{k: v[j].item() for k, v in outcome.items()}} for j in range(n)]
             summ = view_summary(rows)
             res["views"].append({"task": spec.task_id, "view": v, **summ, "samples": rows})
             print(json.dumps({"task": spec.task_id, "view": v, **summ, "elapsed_s": round(time.time() - t0)}),
