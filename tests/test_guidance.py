@@ -98,7 +98,7 @@ def test_normal_cost_sign_per_trajectory_charges_a_start_against_the_path():
     with pytest.raises(ValueError, match="normal_sign must be one of"):
         guidance.CostOptions(normal_sign="per_step")
     opts = guidance.CostOptions(normal_sign="trajectory")
-    assert guidance.CostOptions().normal_sign == "waypoint"  # the shipped release's measured setting
+    assert guidance.CostOptions().normal_sign == "waypoint"  # eq. 7 as typeset; the shipped release overrides it
     assert opts.normal_sign == "trajectory"
 
 

@@ -110,3 +110,15 @@ def test_release_readout_settings_apply_on_load_and_bad_ones_are_refused(tmp_pat
     (tmp_path / "release.json").write_text(json.dumps(man))
     with pytest.raises(ValueError, match="bad 'affordance' settings: contact_depth must be one of"):
         pretrained.load_release(tmp_path)
+
+
+def test_shipped_release_loads_its_measured_sampler_settings():
+    """assets/checkpoints is what predict/infer/eval/demo load by default: its J_normal takes one sign per
+    trajectory with 2 cm softened directions (Table 1: 54.4 % against 45.6 % with the per-waypoint sign)."""
+    if not pretrained.has_release():
+        pytest.skip("no shipped release in this checkout")
+    cfg, params, manifest = pretrained.load_release()
+    assert cfg.sampler.smooth_sigma == 2.0
+    assert cfg.sampler.cost_options.normal_sign == "trajectory"
+    assert cfg.sampler.cost_options.normal_soften == pytest.approx(0.02)
+    assert set(manifest["files"]) == set(pretrained.MODELS)
