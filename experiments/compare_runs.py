@@ -27,30 +27,30 @@ def run_records(path: str, protocol: str) -> list[dict]:
     return m["trials"][protocol]
 
 
-def per_task(records: list[dict]) -> dict[str, float]:
-    """task id -> success % over the records."""
-    out: dict[str, list[int]] = {}
-    for r in records:
-        out.setdefault(r["task_id"], []).append(int(bool(r["success"])))
-    return {t: 100.0 * sum(v) / len(v) for t, v in sorted(out.items())}
-
-
 def compare(runs: list[list[dict]], labels: list[str], protocol: str) -> dict:
-    """-> {"labels", "per_task": {label: {task: %}}, "mean": {label: %}, "paired": {label: test vs the first}}."""
+    """-> {"labels", "per_task": {label: {task: %}}, "mean": {label: % (mean over tasks, as the benchmark's)},
+    "paired": {label: test vs the first}}."""
     if len(runs) < 2 or len(runs) != len(labels):
         raise ValueError(f"need at least two runs and one label each; got {len(runs)} runs, {len(labels)} labels")
+    from envs.protocol import summarize_records
+
     out = {"labels": labels, "per_task": {}, "mean": {}, "paired": {}}
     for lab, recs in zip(labels, runs, strict=True):
-        out["per_task"][lab] = per_task(recs)
-        out["mean"][lab] = 100.0 * sum(bool(r["success"]) for r in recs) / len(recs)
+        summary = summarize_records(recs)  # the benchmark's own per-task rates and mean over tasks
+        out["per_task"][lab] = {t: 100.0 * v["success_rate"] for t, v in summary["tasks"].items()}
+        out["mean"][lab] = 100.0 * summary["mean_success"]
     for lab, recs in zip(labels[1:], runs[1:], strict=True):
         out["paired"][lab] = paired_comparison(runs[0], recs, protocol)
     return out
 
 
+def _tasks(result: dict) -> list[str]:
+    return sorted({t for v in result["per_task"].values() for t in v})
+
+
 def table(result: dict) -> str:
     labels = result["labels"]
-    tasks = sorted({t for v in result["per_task"].values() for t in v})
+    tasks = _tasks(result)
     lines = ["| run | " + " | ".join(tasks) + " | mean % | trials won: first / this | p, trials | views won | "
              "p, views |", "|---|" + "---:|" * len(tasks) + "---:|---|---:|---|---:|"]
     for lab in labels:
@@ -72,7 +72,7 @@ def plot(result: dict, path: str, title: str) -> None:
     import matplotlib.pyplot as plt
 
     labels = result["labels"]
-    tasks = sorted({t for v in result["per_task"].values() for t in v}) + ["mean"]
+    tasks = _tasks(result) + ["mean"]
     x = np.arange(len(tasks))
     w = 0.8 / len(labels)
     fig, ax = plt.subplots(figsize=(max(8.0, 0.75 * len(tasks) * len(labels) / 2 + 4), 3.8))

@@ -15,7 +15,8 @@ import compare_runs  # noqa: E402
 def _run(successes: dict[str, list[bool]]) -> dict:
     """A paper-protocol benchmark run: one view per task, trial k's success successes[task][k]."""
     trials = [{"task_id": t, "scene_seed": 0, "view": 0, "trial": k, "success": s, "collision": False,
-               "slip": not s} for t, ss in successes.items() for k, s in enumerate(ss)]
+               "slip": not s, "attached": True, "dof_final": 0.0}
+              for t, ss in successes.items() for k, s in enumerate(ss)]
     return {"config": {"experiment": "benchmark"}, "trials": {"paper": trials}, "digest": "x"}
 
 
