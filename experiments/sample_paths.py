@@ -76,6 +76,10 @@ def view_summary(rows: list[dict]) -> dict:
             v = np.array([r[k] for r in rows])
             out[f"median_{k}_success"] = float(np.median(v[succ]))
             out[f"median_{k}_failure"] = float(np.median(v[~succ]))
+        for k in rows[0].get("costs", {}):  # the unweighted guidance terms (guidance.total_cost)
+            v = np.array([r["costs"][k] for r in rows])
+            out[f"median_cost_{k}_success"] = float(np.median(v[succ]))
+            out[f"median_cost_{k}_failure"] = float(np.median(v[~succ]))
     return out
 
 
@@ -138,7 +142,9 @@ def main(argv=None) -> dict:
             outcome = {k: np.asarray(getattr(r, k)) for k in ROLLOUT_FIELDS}
             gt = np.asarray(oracle_affordance(inst, obs.cam_from_world, H=traj.shape[1]).trajectory[0])
             cost = np.asarray(aff.total_cost[0])
-            rows = [{"rank": j, "total_cost": float(cost[j]), **sample_geometry(traj[j], gt, normal),
+            terms = {k: np.asarray(v[0]) for k, v in aff.costs.items()}
+            rows = [{"rank": j, "total_cost": float(cost[j]), "costs": {k: float(v[j]) for k, v in terms.items()},
+                     **sample_geometry(traj[j], gt, normal),
                      **{k: v[j].item() for k, v in outcome.items()}} for j in range(n)]
             summ = view_summary(rows)
             res["views"].append({"task": spec.task_id, "view": v, **summ, "samples": rows})

@@ -60,3 +60,14 @@ def test_view_summary_counts_successes_and_their_rank():
     none = view_summary([dict(r, success=False) for r in rows])
     assert none["successes"] == 0 and none["first_success_rank"] is None
     assert "median_total_cost_success" not in none
+
+
+def test_view_summary_splits_each_guidance_term_by_outcome():
+    from sample_paths import view_summary
+
+    rows = [{"success": s, "direction_cos": 0.9, "total_cost": 1.0, "path_deviation_cm": 1.0,
+             "costs": {"goal": g, "collide": c}}
+            for s, g, c in [(True, 0.1, 0.5), (False, 0.2, 0.1), (False, 0.4, 0.3)]]
+    out = view_summary(rows)
+    assert out["median_cost_collide_success"] == 0.5 and out["median_cost_collide_failure"] == pytest.approx(0.2)
+    assert out["median_cost_goal_success"] == 0.1 and out["median_cost_goal_failure"] == pytest.approx(0.3)
