@@ -26,7 +26,14 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from benchmark import add_common_args, apply_model_args, collect_all, execute_all, protocol_config  # noqa: E402
+from benchmark import (  # noqa: E402
+    add_common_args,
+    apply_model_args,
+    checkpoint_config,
+    collect_all,
+    execute_all,
+    protocol_config,
+)
 
 from envs.protocol import ABLATION_POLICIES, ABLATION_TASKS  # noqa: E402
 
@@ -66,7 +73,7 @@ def main(argv=None) -> dict:
     t_exec = time.time() - t1
     tids = [t.task_id for t in parse_tasks(args.tasks)]
     config = {"experiment": "ablation", "policies": policies, "protocols": protocols, **protocol_config(args),
-              "exec": dataclasses.asdict(ExecConfig()), "checkpoint": os.environ.get("VIDBOT_CHECKPOINT"),
+              "exec": dataclasses.asdict(ExecConfig()), **checkpoint_config(),
               "argv": sys.argv[1:] if argv is None else list(argv), "git": git_state()}
     summaries = {proto: {} for proto in protocols}
     records = {proto: {} for proto in protocols}

@@ -74,6 +74,20 @@ def protocol_config(args) -> dict:
                          "instance_seeds": f"seed * {INSTANCE_STRIDE} + i, i < instances"}}
 
 
+def checkpoint_config() -> dict:
+    """The release a run's learned policies load: its folder as given (``$VIDBOT_CHECKPOINT``, None for the
+    shipped one) and ``pretrained.release_digest`` of what it predicts with (None where there is no release), so
+    that runs of one release made from different folders pool (``pool_runs.same_release``)."""
+    from vidbot_jax import pretrained
+
+    folder = os.environ.get("VIDBOT_CHECKPOINT")
+    try:
+        digest = pretrained.release_digest(folder)
+    except FileNotFoundError:
+        digest = None
+    return {"checkpoint": folder, "release_digest": digest}
+
+
 def collect_all(policies: list[str], protocols: list[str], args) -> tuple[dict, dict]:
     """-> ({(policy, protocol): trials}, {(policy, protocol): seconds})."""
     from envs.protocol import collect_protocol
@@ -161,7 +175,7 @@ def main(argv=None) -> dict:
     paper = PAPER_TABLE1_TASKS[row] if row else None  # this policy's paper row, per task and mean
     references = {k: v for k, v in PAPER_TABLE1.items() if k != row}  # the other Table 1 rows
     config = {"experiment": "benchmark", "policy": args.policy, "protocols": protocols, **protocol_config(args),
-              "exec": dataclasses.asdict(ExecConfig()), "checkpoint": os.environ.get("VIDBOT_CHECKPOINT"),
+              "exec": dataclasses.asdict(ExecConfig()), **checkpoint_config(),
               "argv": sys.argv[1:] if argv is None else list(argv), "git": git_state()}
     summaries, records, md = {}, {}, [f"# Benchmark: {args.policy}", ""]
     for proto in protocols:

@@ -26,10 +26,10 @@ from math import comb
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from pool_runs import load_metrics, parse_pool_args, trial_identity  # noqa: E402
+from pool_runs import RELEASE_CONFIG, check_matched, load_metrics, parse_pool_args, trial_identity  # noqa: E402
 
 FULL = "vidbot"
-MATCHED_CONFIG = ("policies", "tasks", "gripper", "exec", "checkpoint")
+MATCHED_CONFIG = ("policies", "tasks", "gripper", "exec")  # and the release (pool_runs.same_release)
 
 
 def binomial_tail(k: int, n: int) -> float:
@@ -63,10 +63,7 @@ def pool_policies(runs: list[dict], protocol: str, sources: list[str]) -> dict[s
         if cfg.get("experiment") != "ablation":
             raise ValueError(f"{src} is not an ablation run (experiment {cfg.get('experiment')!r}); benchmark "
                              "runs of one policy are pooled by experiments/pool_runs.py")
-        for key in MATCHED_CONFIG:
-            if cfg.get(key) != first.get(key):
-                raise ValueError(f"{src}: config {key!r} is {cfg.get(key)!r} but {sources[0]} has "
-                                 f"{first.get(key)!r}; only runs that measure the same thing can be pooled")
+        check_matched(cfg, first, MATCHED_CONFIG, src, sources[0])
         if protocol == "extended":
             k, k0 = cfg.get("extended", {}).get("trajectories"), first.get("extended", {}).get("trajectories")
             if k != k0:
@@ -147,7 +144,7 @@ def main(argv=None) -> dict:
           "Runs: " + ", ".join(f"{src} (seed {r['config'].get('seed')}, digest {str(r.get('digest'))[:8]})"
                                for src, r in zip(args.runs, runs, strict=True)), ""]
     out = {"config": {"experiment": "pool_ablation", "protocol": args.protocol,
-                      "matched": {k: runs[0]["config"].get(k) for k in MATCHED_CONFIG},
+                      "matched": {k: runs[0]["config"].get(k) for k in (*MATCHED_CONFIG, *RELEASE_CONFIG)},
                       "sources": list(args.runs), "source_digests": [r.get("digest") for r in runs],
                       "argv": sys.argv[1:] if argv is None else list(argv)},
            "protocols": {args.protocol: {pol: {"mean_success": s["mean_success"],

@@ -25,8 +25,32 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-# config entries that must be equal across pooled runs: they change what a trial measures
-MATCHED_CONFIG = ("policy", "gripper", "exec", "checkpoint")
+# config entries that must be equal across pooled runs: they change what a trial measures (the release is
+# matched by same_release)
+MATCHED_CONFIG = ("policy", "gripper", "exec")
+RELEASE_CONFIG = ("checkpoint", "release_digest")
+RECORDED_CONFIG = (*MATCHED_CONFIG, *RELEASE_CONFIG)  # written into a pooled summary
+
+
+def same_release(cfg: dict, first: dict) -> bool:
+    """Whether two runs' learned policies loaded the same release: by ``release_digest`` where both runs
+    recorded one (what the release predicts with, whatever folder it was loaded from), else by the folder."""
+    a, b = cfg.get("release_digest"), first.get("release_digest")
+    if a is not None and b is not None:
+        return a == b
+    return cfg.get("checkpoint") == first.get("checkpoint")
+
+
+def check_matched(cfg: dict, first: dict, keys: tuple[str, ...], src: str, first_src: str) -> None:
+    """ValueError naming the first of ``keys`` (or the release) on which ``cfg`` differs from ``first``."""
+    for key in keys:
+        if cfg.get(key) != first.get(key):
+            raise ValueError(f"{src}: config {key!r} is {cfg.get(key)!r} but {first_src} has "
+                             f"{first.get(key)!r}; only runs that measure the same thing can be pooled")
+    if not same_release(cfg, first):
+        raise ValueError(f"{src}: release {cfg.get('checkpoint')!r} (digest {cfg.get('release_digest')}) but "
+                         f"{first_src} has {first.get('checkpoint')!r} (digest {first.get('release_digest')}); "
+                         "only runs that measure the same thing can be pooled")
 
 
 def load_metrics(path: str) -> dict:
@@ -65,10 +89,7 @@ def pool(runs: list[dict], protocol: str, sources: list[str] | None = None) -> d
     records, seen = [], {}
     for run, src in zip(runs, sources, strict=True):
         cfg = run["config"]
-        for key in MATCHED_CONFIG:
-            if cfg.get(key) != first.get(key):
-                raise ValueError(f"{src}: config {key!r} is {cfg.get(key)!r} but {sources[0]} has "
-                                 f"{first.get(key)!r}; only runs that measure the same thing can be pooled")
+        check_matched(cfg, first, MATCHED_CONFIG, src, sources[0])
         if protocol == "extended":
             k, k0 = cfg.get("extended", {}).get("trajectories"), first.get("extended", {}).get("trajectories")
             if k != k0:
@@ -136,7 +157,7 @@ def main(argv=None) -> dict:
                                    f"{str(r['config'].get('git', {}).get('commit', '?'))[:7]})"
                                    for src, r in zip(pooled["sources"], runs, strict=True)), ""]
     out = {"config": {"experiment": "pool_runs", "protocol": args.protocol, "policy": policy,
-                      "matched": {k: pooled["config"].get(k) for k in MATCHED_CONFIG},
+                      "matched": {k: pooled["config"].get(k) for k in RECORDED_CONFIG},
                       "sources": pooled["sources"], "source_digests": [r.get("digest") for r in runs],
                       "argv": sys.argv[1:] if argv is None else list(argv)},
            "protocols": {args.protocol: summary}, "digest": results_digest({args.protocol: pooled["records"]})}

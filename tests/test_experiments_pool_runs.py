@@ -59,3 +59,19 @@ def test_overlapping_or_mismatched_runs_are_refused(two_runs):
         pool_runs.pool([pool_runs.load_metrics(dirs[0])], "paper")
     with pytest.raises(FileNotFoundError, match="no benchmark metrics"):
         pool_runs.main([str(base / "missing"), "--out-dir", ""])
+
+
+def test_runs_of_one_release_pool_by_digest_whatever_its_folder(two_runs):
+    import pool_runs
+
+    _, dirs = two_runs
+    a, b = (pool_runs.load_metrics(d) for d in dirs)
+    a["config"].update(checkpoint="/tmp/copy", release_digest="d1")
+    b["config"].update(checkpoint=None, release_digest="d1")
+    assert len(pool_runs.pool([a, b], "extended")["records"]) == 4
+    b["config"]["release_digest"] = "d2"
+    with pytest.raises(ValueError, match="release None \\(digest d2\\)"):
+        pool_runs.pool([a, b], "extended")
+    b["config"].pop("release_digest")  # a run from before digests were recorded: matched by folder
+    with pytest.raises(ValueError, match="release None"):
+        pool_runs.pool([a, b], "extended")

@@ -83,6 +83,30 @@ def test_release_sampler_settings_apply_on_load_and_bad_ones_are_refused(tmp_pat
         pretrained.save_release(tmp_path / "f", params, CFG, sampler={"cost_options": "trajectory"})
 
 
+def test_release_digest_follows_what_the_release_predicts_with_not_its_folder_or_notes(tmp_path, params):
+    import shutil
+
+    pretrained.save_release(tmp_path / "a", params, CFG, info={"note": "first"}, sampler={"smooth_sigma": 2.0})
+    digest = pretrained.release_digest(tmp_path / "a")
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    man = json.loads((tmp_path / "b" / "release.json").read_text())
+    man["info"]["note"] = "a copy"  # provenance only
+    (tmp_path / "b" / "release.json").write_text(json.dumps(man))
+    assert pretrained.release_digest(tmp_path / "b") == digest
+    man["sampler"]["smooth_sigma"] = 3.0  # a sampler setting changes the predictions
+    (tmp_path / "b" / "release.json").write_text(json.dumps(man))
+    assert pretrained.release_digest(tmp_path / "b") != digest
+    shutil.copytree(tmp_path / "a", tmp_path / "c")
+    fname = man["files"]["goal"][0]
+    (tmp_path / "c" / fname).write_bytes((tmp_path / "c" / fname).read_bytes()[:-1] + b"\0")
+    assert pretrained.release_digest(tmp_path / "c") != digest
+    (tmp_path / "c" / fname).unlink()
+    with pytest.raises(FileNotFoundError, match="missing"):
+        pretrained.release_digest(tmp_path / "c")
+    with pytest.raises(FileNotFoundError, match="no release"):
+        pretrained.release_digest(tmp_path / "none")
+
+
 def test_release_affordance_settings_apply_on_load_and_bad_ones_are_refused(tmp_path, params):
     pretrained.save_release(tmp_path, params, CFG, affordance={"normal_window": 31, "normal_radius": 0.05})
     cfg, _, man = pretrained.load_release(tmp_path)

@@ -259,6 +259,32 @@ def load_release(directory: str | Path | None = None,
     return config, params, manifest
 
 
+# manifest sections that change what a release predicts (the rest is training provenance and notes)
+RELEASE_DIGEST_SECTIONS = ("configs", "sampler", "affordance")
+
+
+def release_digest(directory: str | Path | None = None) -> str:
+    """SHA-256 (hex) of what a release predicts with: its weight files' bytes and the manifest's
+    ``RELEASE_DIGEST_SECTIONS``, not its provenance. Two folders with the same digest give the same predictions,
+    so benchmark runs made with either measure the same thing (``experiments/pool_runs.py``)."""
+    import hashlib
+
+    d = Path(directory) if directory is not None else default_release_dir()
+    path = d / RELEASE_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"no release at {d} ({RELEASE_FILE} missing)")
+    manifest = json.loads(path.read_text())
+    what = {k: manifest.get(k) for k in RELEASE_DIGEST_SECTIONS}
+    what["files"] = {}
+    for name in MODELS:
+        for fname in manifest["files"][name]:
+            fpath = d / fname
+            if not fpath.is_file():
+                raise FileNotFoundError(f"{fpath} listed in {path} is missing")
+            what["files"].setdefault(name, []).append(hashlib.sha256(fpath.read_bytes()).hexdigest())
+    return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
+
+
 def _check_shapes(params: AffordanceParams, config: AffordanceConfig) -> None:
     """The loaded trees must match the configs' parameter shapes exactly (catches a stale or mixed release)."""
     expected = jax.eval_shape(lambda k: init_params(config, k), jax.random.key(0))
