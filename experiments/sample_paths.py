@@ -94,6 +94,8 @@ def main(argv=None) -> dict:
                     help="J_normal's sign choice instead of the release's (guidance.normal_cost)")
     ap.add_argument("--normal-soften", type=float, default=None,
                     help="J_normal's softening (metres) instead of the release's (guidance.normal_cost)")
+    ap.add_argument("--collision-margin-m", type=float, default=None,
+                    help="J_collide's margin in metres instead of the release's (guidance.collision_penalty)")
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
 
@@ -108,9 +110,9 @@ def main(argv=None) -> dict:
     from envs.tasks import parse_tasks
 
     base_config = None
-    changes = {k: v for k, v in (("normal_sign", args.normal_sign), ("normal_soften", args.normal_soften))
-               if v is not None}
-    if changes:  # the release's own sampler settings, with J_normal's options replaced
+    changes = {k: v for k, v in (("normal_sign", args.normal_sign), ("normal_soften", args.normal_soften),
+                                 ("collision_margin_m", args.collision_margin_m)) if v is not None}
+    if changes:  # the release's own sampler settings, with these cost options replaced
         import dataclasses
 
         from envs.learned import load_model

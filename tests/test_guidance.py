@@ -300,3 +300,27 @@ def test_collision_field_matches_exact_cost(box_volume):
     assert bool(jnp.isfinite(g).all())
     with pytest.raises(ValueError, match="collision"):
         guidance.CostOptions(collision="fast")
+
+
+def test_collision_margin_in_metres_pays_only_near_or_inside_surfaces():
+    # A wall at z = 1.0 seen head on, a coarse volume truncated far away (as the 32^3 frustum cube is).
+    depth, _ = raycast.render_depth([raycast.Plane((0, 0, 1.0), 1.0)], np.asarray(K), H, W)
+    vol = tsdf.tsdf_from_depth(depth, K, 32, trunc_voxels=30, unknown_free=False)
+    assert float(vol.truncation) > 1.0  # the original's scale: 0.2 of it is tens of centimetres
+    hand = jnp.zeros((1, 3)) + jnp.array([0.0, 0.0, 0.5])
+
+    def cost(z, **kw):
+        traj = jnp.array([[[0.0, 0.0, 0.5], [0.0, 0.0, z]]])
+        return float(guidance.collision_cost(traj, hand, vol, **kw)[0])
+
+    # 10 cm in front of the wall: paid at the original's scale, free with a 2 cm margin.
+    assert cost(0.9) > 0.1 and cost(0.9, margin_m=0.02) == pytest.approx(0.0, abs=1e-6)
+    # 1 cm in front: half the margin left -> 0.2 * (1 - 0.01 / 0.02); 2 cm inside: 0.2 * (1 + 0.02 / 0.02).
+    assert cost(0.99, margin_m=0.02) == pytest.approx(0.1, abs=0.01)
+    assert cost(1.02, margin_m=0.02) == pytest.approx(0.4, abs=0.02)
+    # The tabulated field follows the same option.
+    field = guidance.collision_field(hand, vol, 0.6, resolution=61, margin_m=0.02)
+    traj = jnp.array([[[0.0, 0.0, 0.5], [0.0, 0.0, 1.02]]])
+    assert float(guidance.collision_cost_field(traj, field)[0]) == pytest.approx(0.4, abs=0.03)
+    with pytest.raises(ValueError, match="collision_margin_m"):
+        guidance.CostOptions(collision_margin_m=-0.01)

@@ -75,6 +75,10 @@ def test_release_sampler_settings_apply_on_load_and_bad_ones_are_refused(tmp_pat
     cfg, _, _ = pretrained.load_release(tmp_path / "c")
     assert cfg.sampler.cost_options.normal_sign == "trajectory"
     assert cfg.sampler.cost_options.collision == CFG.sampler.cost_options.collision
+    pretrained.save_release(tmp_path / "g", params, CFG, sampler={"cost_options": {"collision_margin_m": 0.02}})
+    assert pretrained.load_release(tmp_path / "g")[0].sampler.cost_options.collision_margin_m == 0.02
+    with pytest.raises(ValueError, match="collision_margin_m must be"):
+        pretrained.save_release(tmp_path / "h", params, CFG, sampler={"cost_options": {"collision_margin_m": -1}})
     with pytest.raises(ValueError, match="cost options \\['collision'\\] are not supported"):
         pretrained.save_release(tmp_path / "d", params, CFG, sampler={"cost_options": {"collision": "field"}})
     with pytest.raises(ValueError, match="normal_sign must be one of"):

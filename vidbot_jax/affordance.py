@@ -317,7 +317,8 @@ def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, g
             opts = scfg.cost_options
             scene_i = scene_i.replace(collision_field=guidance.collision_field(
                 scene_i.hand_points, scene_i.volume, nz.radius, config.collision_field_resolution,
-                margin=opts.collision_margin, outside_value=opts.outside_value))
+                margin=opts.collision_margin, outside_value=opts.outside_value,
+                margin_m=opts.collision_margin_m))
         den = fine.make_denoise_fn(model, params.fine, ctx_i, nz, num_steps=schedule.num_steps)
         out = diffusion.sample(den, schedule, nz, scene_i, weights, k_sample, scfg)
         if config.ablation == "V5":

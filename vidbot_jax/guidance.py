@@ -122,6 +122,19 @@ def _displacements(traj: Array, stop_start_gradient: bool) -> Array:
     return traj[..., 1:, :] - start
 
 
+def collision_penalty(vals: Array, truncation: Array, margin: float, margin_m: float = 0.0) -> Array:
+    """relu(margin - v) of normalised TSDF values v (eq. 7, the original's scale: the margin is a fraction of
+    the volume's truncation, 30 voxels, e.g. 72 cm for a 32^3 frustum cube).
+
+    ``margin_m > 0`` sets the margin in metres instead: the values are rescaled as if the volume were truncated
+    at ``margin_m / margin`` metres, so a point pays only within ``margin_m`` of a surface (or behind it), with
+    the same cost at the surface (``margin``) and ``margin / margin_m`` per metre inside. Exact where the volume's
+    values are unclipped (|sdf| < truncation); beyond it a point is free (v = 1) as before."""
+    if margin_m > 0:
+        vals = vals * (truncation * (margin / margin_m))
+    return jax.nn.relu(margin - vals)
+
+
 def collision_cost(
     traj: Array,
     hand_points: Array,
@@ -130,6 +143,7 @@ def collision_cost(
     margin: float = 0.2,
     outside_value: float = 0.0,
     stop_start_gradient: bool = True,
+    margin_m: float = 0.0,
 ) -> Array:
     """J_collide (eq. 7): mean over waypoints h >= 2 and hand points of relu(margin - TSDF(p_i + tau_h - tau_1)).
 
@@ -141,13 +155,14 @@ def collision_cost(
       margin: normalised TSDF value below which a point is penalised (original 0.2).
       outside_value: TSDF value assumed outside the volume (original 0: penalised).
       stop_start_gradient: treat tau_1 as a constant (the start is not optimised, §3.3.3).
+      margin_m: metres; > 0 puts the margin this far from surfaces (``collision_penalty``); 0: the original's.
     """
     check_trajectories(traj)
     _check_point_set(hand_points, "hand_points")
     disp = _displacements(traj, stop_start_gradient)
     pts = hand_points + disp[..., :, None, :]  # (..., H-1, P, 3)
     vals = tsdf.query(volume, pts, outside_value=outside_value)
-    return jnp.mean(jax.nn.relu(margin - vals), axis=(-2, -1))
+    return jnp.mean(collision_penalty(vals, volume.truncation, margin, margin_m), axis=(-2, -1))
 
 
 @struct.dataclass
@@ -165,7 +180,7 @@ class CollisionField:
 
 
 def collision_field(hand_points: Array, volume: tsdf.TSDFVolume, half_extent: Array, resolution: int = 32, *,
-                    margin: float = 0.2, outside_value: float = 0.0) -> CollisionField:
+                    margin: float = 0.2, outside_value: float = 0.0, margin_m: float = 0.0) -> CollisionField:
     """Tabulates c(d) for d in [-half_extent, half_extent]^3 (pure jnp; one lax.map over the first axis)."""
     half_extent = jnp.asarray(half_extent, jnp.float32)
     spacing = 2.0 * half_extent / (resolution - 1)
@@ -175,7 +190,8 @@ def collision_field(hand_points: Array, volume: tsdf.TSDFVolume, half_extent: Ar
     def plane(x):
         d = jnp.stack([jnp.full_like(gy, x), gy, gz], -1).reshape(-1, 3)  # (R*R, 3)
         vals = tsdf.query(volume, hand_points[None] + d[:, None], outside_value=outside_value)
-        return jnp.mean(jax.nn.relu(margin - vals), axis=-1).reshape(resolution, resolution)
+        return jnp.mean(collision_penalty(vals, volume.truncation, margin, margin_m), axis=-1).reshape(
+            resolution, resolution)
 
     values = jax.lax.map(plane, ticks)
     return CollisionField(values=values, origin=jnp.full((3,), -half_extent), spacing=spacing)
@@ -274,6 +290,9 @@ class CostOptions:
     """Static options of the costs (hashable; pass as a static argument)."""
 
     collision_margin: float = 0.2
+    # metres: J_collide's margin from surfaces instead of the fraction of the TSDF truncation above (0 = the
+    # original's scale, 72 cm on a 32^3 frustum cube; see collision_penalty)
+    collision_margin_m: float = 0.0
     outside_value: float = 0.0
     stop_start_gradient: bool = True
     # "exact": query every hand point at every waypoint (eq. 7 as written). "field": look J_collide's per-waypoint
@@ -290,6 +309,8 @@ class CostOptions:
         if self.collision not in ("exact", "field"):
             raise ValueError(f"collision must be 'exact' or 'field'; got {self.collision!r}")
         check_normal_sign(self.normal_sign)
+        if not (np.isfinite(self.collision_margin_m) and self.collision_margin_m >= 0):
+            raise ValueError(f"collision_margin_m must be a finite number >= 0 (metres); got {self.collision_margin_m}")
         if self.normal_soften < 0:
             raise ValueError(f"normal_soften must be >= 0 (metres); got {self.normal_soften}")
 
@@ -367,6 +388,7 @@ def total_cost(
         collide = collision_cost(
             traj, scene.hand_points, scene.volume, margin=options.collision_margin,
             outside_value=options.outside_value, stop_start_gradient=options.stop_start_gradient,
+            margin_m=options.collision_margin_m,
         )
     terms = {
         "goal": goal_cost(traj, scene.goals, scene.goal_valid),

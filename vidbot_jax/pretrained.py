@@ -142,7 +142,7 @@ def save_release(directory: str | Path, params: AffordanceParams, config: Afford
 
 
 # guidance.CostOptions fields a release's sampler section may set under "cost_options"
-RELEASE_COST_OPTION_FIELDS = ("normal_sign", "normal_soften")
+RELEASE_COST_OPTION_FIELDS = ("normal_sign", "normal_soften", "collision_margin_m")
 
 
 def check_sampler_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
