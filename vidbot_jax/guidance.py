@@ -124,7 +124,7 @@ def _displacements(traj: Array, stop_start_gradient: bool) -> Array:
 
 def collision_penalty(vals: Array, truncation: Array, margin: float, margin_m: float = 0.0) -> Array:
     """relu(margin - v) of normalised TSDF values v (eq. 7, the original's scale: the margin is a fraction of
-    the volume's truncation, 30 voxels, e.g. 72 cm for a 32^3 frustum cube).
+    the volume's truncation, 30 voxels: 72 cm on the benchmark views' 32^3 frustum cube).
 
     ``margin_m > 0`` sets the margin in metres instead: the values are rescaled as if the volume were truncated
     at ``margin_m / margin`` metres, so a point pays only within ``margin_m`` of a surface (or behind it), with
