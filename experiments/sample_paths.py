@@ -96,6 +96,9 @@ def main(argv=None) -> dict:
                     help="J_normal's softening (metres) instead of the release's (guidance.normal_cost)")
     ap.add_argument("--collision-margin-m", type=float, default=None,
                     help="J_collide's margin in metres instead of the release's (guidance.collision_penalty)")
+    for term in ("goal", "collide", "normal"):
+        ap.add_argument(f"--{term}-weight-scale", type=float, default=None,
+                        help=f"factor on the verb preset's {term} weight (AffordanceConfig.{term}_weight_scale)")
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
 
@@ -112,13 +115,16 @@ def main(argv=None) -> dict:
     base_config = None
     changes = {k: v for k, v in (("normal_sign", args.normal_sign), ("normal_soften", args.normal_soften),
                                  ("collision_margin_m", args.collision_margin_m)) if v is not None}
-    if changes:  # the release's own sampler settings, with these cost options replaced
+    scales = {f"{k}_weight_scale": v for k, v in (("goal", args.goal_weight_scale),
+                                                   ("collide", args.collide_weight_scale),
+                                                   ("normal", args.normal_weight_scale)) if v is not None}
+    if changes or scales:  # the release's own settings, with these cost options and weight factors replaced
         import dataclasses
 
         from envs.learned import load_model
 
         cfg, _, _ = load_model(args.checkpoint)
-        base_config = dataclasses.replace(cfg, sampler=dataclasses.replace(
+        base_config = dataclasses.replace(cfg, **scales, sampler=dataclasses.replace(
             cfg.sampler, cost_options=dataclasses.replace(cfg.sampler.cost_options, **changes)))
     specs = parse_tasks(args.tasks)
     views = parse_views(args.views)

@@ -86,6 +86,12 @@ def test_config_for_instruction_uses_verb_preset():
     assert cfg.guidance_resolution == 128 and cfg.include_object_points and float(w.normal) == 10.0
     cfg, w = affordance.config_for_instruction("open the microwave", CFG)
     assert cfg.guidance_resolution == 32 and not cfg.include_object_points and float(w.normal) == 200.0
+    # a release's (or caller's) factors scale the preset's weights
+    scaled = dataclasses.replace(CFG, goal_weight_scale=4.0, normal_weight_scale=0.5)
+    _, w = affordance.config_for_instruction("open the microwave", scaled)
+    assert (float(w.goal), float(w.collide), float(w.normal)) == (400.0, 200.0, 100.0)
+    with pytest.raises(ValueError, match="goal_weight_scale must be"):
+        dataclasses.replace(CFG, goal_weight_scale=-1.0)
 
 
 def test_buffer_goal_points_replace_the_goal_candidates_of_j_goal(setup):

@@ -116,6 +116,8 @@ def test_release_affordance_settings_apply_on_load_and_bad_ones_are_refused(tmp_
     cfg, _, man = pretrained.load_release(tmp_path)
     assert (cfg.normal_window, cfg.normal_radius) == (31, 0.05)
     assert cfg.guidance_resolution == CFG.guidance_resolution  # the other settings are the caller's
+    pretrained.save_release(tmp_path / "w", params, CFG, affordance={"goal_weight_scale": 4.0})
+    assert pretrained.load_release(tmp_path / "w")[0].goal_weight_scale == 4.0
     with pytest.raises(ValueError, match="not supported"):
         pretrained.save_release(tmp_path / "b", params, CFG, affordance={"num_steps": 10})
     man["affordance"] = {"normal_window": 8}

@@ -50,6 +50,10 @@ class AffordanceConfig:
     normal_radius: float = 0.0
     goal_ray_scales: tuple[float, ...] = (0.9, 0.95, 1.0, 1.05, 1.1)  # extra J_goal candidates on the goal ray
     collision_field_resolution: int = 32  # with sampler.cost_options.collision == "field"
+    # factors on the verb preset's lambda_g, lambda_c, lambda_n (the original's presets, DESIGN §5: 1, 1, 1)
+    goal_weight_scale: float = 1.0
+    collide_weight_scale: float = 1.0
+    normal_weight_scale: float = 1.0
     ablation: str = "full"
 
     def __post_init__(self):
@@ -57,15 +61,22 @@ class AffordanceConfig:
             raise ValueError(f"ablation must be one of {ABLATIONS}; got {self.ablation!r}")
         fine.check_schedule(self.fine, self.num_steps)
         guidance.check_normal_neighbourhood(self.normal_window, self.normal_radius, prefix="normal_")
+        for name in ("goal_weight_scale", "collide_weight_scale", "normal_weight_scale"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0; got {v}")
 
 
 def config_for_instruction(instruction: str, base: AffordanceConfig = AffordanceConfig()) -> tuple[
         AffordanceConfig, guidance.GuidanceWeights]:
-    """The verb preset (DESIGN §5) applied to ``base``: its TSDF resolution and object points, and its weights."""
+    """The verb preset (DESIGN §5) applied to ``base``: its TSDF resolution and object points, and its weights
+    times ``base``'s ``*_weight_scale`` factors."""
     preset = guidance.preset_for_instruction(instruction)
     cfg = dataclasses.replace(base, guidance_resolution=preset.tsdf_resolution,
                               include_object_points=preset.include_object_points)
-    return cfg, preset.weights
+    w = preset.weights
+    return cfg, w.replace(goal=w.goal * base.goal_weight_scale, collide=w.collide * base.collide_weight_scale,
+                          normal=w.normal * base.normal_weight_scale)
 
 
 @struct.dataclass
