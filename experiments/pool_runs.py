@@ -28,8 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # config entries that must be equal across pooled runs: they change what a trial measures (the release is
 # matched by same_release)
 MATCHED_CONFIG = ("policy", "gripper", "exec")
-RELEASE_CONFIG = ("checkpoint", "release_digest")
-RECORDED_CONFIG = (*MATCHED_CONFIG, *RELEASE_CONFIG)  # written into a pooled summary
+RELEASE_CONFIG = ("checkpoint", "release_digest")  # recorded beside MATCHED_CONFIG in a pooled summary
 
 
 def same_release(cfg: dict, first: dict) -> bool:
@@ -157,7 +156,7 @@ def main(argv=None) -> dict:
                                    f"{str(r['config'].get('git', {}).get('commit', '?'))[:7]})"
                                    for src, r in zip(pooled["sources"], runs, strict=True)), ""]
     out = {"config": {"experiment": "pool_runs", "protocol": args.protocol, "policy": policy,
-                      "matched": {k: pooled["config"].get(k) for k in RECORDED_CONFIG},
+                      "matched": {k: pooled["config"].get(k) for k in (*MATCHED_CONFIG, *RELEASE_CONFIG)},
                       "sources": pooled["sources"], "source_digests": [r.get("digest") for r in runs],
                       "argv": sys.argv[1:] if argv is None else list(argv)},
            "protocols": {args.protocol: summary}, "digest": results_digest({args.protocol: pooled["records"]})}

@@ -247,12 +247,9 @@ def load_release(directory: str | Path | None = None,
     config = _apply_affordance_overrides(
         config, _release_section(manifest, "affordance", check_affordance_overrides, path))
     trees = {}
-    for name in MODELS:
+    for name, files in _model_files(d, manifest, path).items():
         flat: dict[str, np.ndarray] = {}
-        for fname in manifest["files"][name]:
-            fpath = d / fname
-            if not fpath.is_file():
-                raise FileNotFoundError(f"{fpath} listed in {path} is missing")
+        for fpath in files:
             flat.update(load_file(str(fpath)))
         trees[name] = unflatten_params({k: v.astype(np.float32) for k, v in flat.items()})
     params = AffordanceParams(**trees)
@@ -276,14 +273,21 @@ def release_digest(directory: str | Path | None = None) -> str:
         raise FileNotFoundError(f"no release at {d} ({RELEASE_FILE} missing)")
     manifest = json.loads(path.read_text())
     what = {k: manifest.get(k) for k in RELEASE_DIGEST_SECTIONS}
-    what["files"] = {}
+    what["files"] = {name: [hashlib.sha256(f.read_bytes()).hexdigest() for f in files]
+                     for name, files in _model_files(d, manifest, path).items()}
+    return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
+
+
+def _model_files(d: Path, manifest: dict, path: Path) -> dict[str, list[Path]]:
+    """{model: its weight files in the release folder ``d``}, as ``manifest`` (read from ``path``) lists them;
+    FileNotFoundError naming a missing one."""
+    out = {}
     for name in MODELS:
-        for fname in manifest["files"][name]:
-            fpath = d / fname
+        out[name] = [d / fname for fname in manifest["files"][name]]
+        for fpath in out[name]:
             if not fpath.is_file():
                 raise FileNotFoundError(f"{fpath} listed in {path} is missing")
-            what["files"].setdefault(name, []).append(hashlib.sha256(fpath.read_bytes()).hexdigest())
-    return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
+    return out
 
 
 def _check_shapes(params: AffordanceParams, config: AffordanceConfig) -> None:
