@@ -17,7 +17,9 @@ measures each one's displacement against the true path's (``envs.policies.oracle
 - the rollout's success, slip, collision, attachment, final DoF and peak grasp force.
 
 Per view it then reports whether the sample set holds a success at all (an oracle ranking's ceiling), the
-rank of the first success, and how well the ranking cost and the geometric errors separate the successes.
+rank of the first success, how well the ranking cost and the geometric errors separate the successes, and
+whether the sample that the consensus ranking (``vidbot_jax.ranking``, over all N or the k cheapest) would
+execute succeeds (``consensus_pool{k}_success``).
 
     JAX_PLATFORMS=cpu MUJOCO_GL=egl python experiments/sample_paths.py --tasks T02,T07,T08 --out s.json
 
@@ -64,10 +66,23 @@ def sample_geometry(traj: np.ndarray, true_traj: np.ndarray, normal: np.ndarray)
             "true_along_cm": [round(100.0 * float(a), 1) for a in (dg @ u)[::every]]}
 
 
-def view_summary(rows: list[dict]) -> dict:
-    """One view's samples (ranked best first) -> whether any succeeds and what separates the successes."""
+CONSENSUS_POOLS = (0, 5, 10, 20)  # vidbot_jax.ranking's consensus rule over all samples (0) or the k cheapest
+
+
+def consensus_picks(cost: np.ndarray, traj: np.ndarray) -> dict[str, int]:
+    """(N,) costs and (N, H, 3) trajectories of one view -> the index of the sample each consensus ranking
+    (``CONSENSUS_POOLS``) would execute."""
+    from vidbot_jax.ranking import rank_order
+
+    return {f"consensus_pool{k}": int(rank_order(cost, traj, "consensus", k)[0]) for k in CONSENSUS_POOLS}
+
+
+def view_summary(rows: list[dict], picks: dict[str, int] | None = None) -> dict:
+    """One view's samples (ranked best first) -> whether any succeeds and what separates the successes;
+    ``picks`` (name -> row index) adds whether another ranking's choice succeeds (``<name>_success``)."""
     succ = np.array([r["success"] for r in rows])
     out = {"n": len(rows), "successes": int(succ.sum()), "best_ranked_success": bool(succ[0]),
+           **{f"{name}_success": bool(succ[i]) for name, i in (picks or {}).items()},
            "first_success_rank": int(np.argmax(succ)) if succ.any() else None,
            "right_direction": int(sum(r["direction_cos"] > 0.7 for r in rows)),
            "best_ranked_direction_cos": rows[0]["direction_cos"]}
@@ -154,7 +169,7 @@ def main(argv=None) -> dict:
             rows = [{"rank": j, "total_cost": float(cost[j]), "costs": {k: float(v[j]) for k, v in terms.items()},
                      **sample_geometry(traj[j], gt, normal),
                      **{k: v[j].item() for k, v in outcome.items()}} for j in range(n)]
-            summ = view_summary(rows)
+            summ = view_summary(rows, consensus_picks(cost, traj))
             res["views"].append({"task": spec.task_id, "view": v, **summ, "samples": rows})
             print(json.dumps({"task": spec.task_id, "view": v, **summ, "elapsed_s": round(time.time() - t0)}),
                   flush=True)
@@ -163,6 +178,8 @@ def main(argv=None) -> dict:
     vs = res["views"]
     res["overall"] = {"views": len(vs), "best_ranked_success": sum(v["best_ranked_success"] for v in vs),
                       "views_with_a_success": sum(v["successes"] > 0 for v in vs),
+                      **{f"consensus_pool{k}_success": sum(v[f"consensus_pool{k}_success"] for v in vs)
+                         for k in CONSENSUS_POOLS},
                       "samples": sum(v["n"] for v in vs), "sample_successes": sum(v["successes"] for v in vs),
                       "wall_s": round(time.time() - t0)}
     if args.out:

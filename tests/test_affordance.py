@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from random_params import numpy_params
 
-from vidbot_jax import affordance, coarse, diffusion, fine, geometry, guidance, raycast
+from vidbot_jax import affordance, coarse, diffusion, fine, geometry, guidance, ranking, raycast
 from vidbot_jax.train.fine_step import FineTask
 
 H, W = 32, 56
@@ -55,6 +55,20 @@ def test_predict_shapes_ranking_and_determinism(setup):
     assert sorted(np.asarray(a.order[0]).tolist()) == list(range(5))
     b = affordance.predict(params, obs, hand, jax.random.key(1), weights, CFG)
     np.testing.assert_array_equal(a.trajectories, b.trajectories)
+
+
+def test_consensus_ranking_reorders_the_same_samples_medoid_first(setup):
+    obs, params, hand = setup
+    weights = guidance.ARTICULATE.weights
+    a = affordance.predict(params, obs, hand, jax.random.key(1), weights, CFG)
+    c = affordance.predict(params, obs, hand, jax.random.key(1), weights, dataclasses.replace(CFG, ranking="consensus"))
+    # same samples (same key), another order: by sampling index they coincide
+    inv_a, inv_c = np.argsort(np.asarray(a.order[0])), np.argsort(np.asarray(c.order[0]))
+    np.testing.assert_allclose(a.trajectories[0][inv_a], c.trajectories[0][inv_c], atol=1e-6)
+    score = ranking.consensus_distance(c.trajectories[0])
+    assert int(jnp.argmin(score)) == 0  # the executed sample is the medoid
+    with pytest.raises(ValueError, match="ranking must be one of"):
+        dataclasses.replace(CFG, ranking="mode")
 
 
 @pytest.mark.slow

@@ -118,6 +118,11 @@ def test_release_affordance_settings_apply_on_load_and_bad_ones_are_refused(tmp_
     assert cfg.guidance_resolution == CFG.guidance_resolution  # the other settings are the caller's
     pretrained.save_release(tmp_path / "w", params, CFG, affordance={"goal_weight_scale": 4.0})
     assert pretrained.load_release(tmp_path / "w")[0].goal_weight_scale == 4.0
+    pretrained.save_release(tmp_path / "r", params, CFG, affordance={"ranking": "consensus", "ranking_pool": 10})
+    cfg_r = pretrained.load_release(tmp_path / "r")[0]
+    assert (cfg_r.ranking, cfg_r.ranking_pool) == ("consensus", 10)
+    with pytest.raises(ValueError, match="ranking_pool"):
+        pretrained.save_release(tmp_path / "rb", params, CFG, affordance={"ranking_pool": -2})
     with pytest.raises(ValueError, match="not supported"):
         pretrained.save_release(tmp_path / "b", params, CFG, affordance={"num_steps": 10})
     man["affordance"] = {"normal_window": 8}

@@ -8,7 +8,8 @@ context once, then the guided ``lax.scan`` sampler over N samples) -> per-term c
 Frames: every output is in the observation's camera frame (OpenCV axes), metres.
 
 Ablations (Table 2): V1 no coarse goal (the fine model gets no goal condition and J_goal is off), V2 no J_goal,
-V3 no J_normal, V4 no J_collide, V5 random instead of cost ranking.
+V3 no J_normal, V4 no J_collide, V5 random instead of cost ranking (``AffordanceConfig.ranking`` chooses the
+full model's rule: the paper's cost, or a consensus alternative, ``vidbot_jax.ranking``).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from vidbot_jax import coarse, compile_options, diffusion, fine, guidance, tsdf
+from vidbot_jax import coarse, compile_options, diffusion, fine, guidance, ranking, tsdf
 from vidbot_jax.guidance import _estimate_contact_normal
 from vidbot_jax.nn.sampling import bilinear_sample
 
@@ -54,6 +55,10 @@ class AffordanceConfig:
     goal_weight_scale: float = 1.0
     collide_weight_scale: float = 1.0
     normal_weight_scale: float = 1.0
+    # which sample is executed (vidbot_jax.ranking): "cost" (the paper's: lowest J first) or "consensus" (the
+    # medoid of the displacement paths), with ranking_pool > 0 among the lowest-cost ranking_pool samples only
+    ranking: str = "cost"
+    ranking_pool: int = 0
     ablation: str = "full"
 
     def __post_init__(self):
@@ -61,6 +66,7 @@ class AffordanceConfig:
             raise ValueError(f"ablation must be one of {ABLATIONS}; got {self.ablation!r}")
         fine.check_schedule(self.fine, self.num_steps)
         guidance.check_normal_neighbourhood(self.normal_window, self.normal_radius, prefix="normal_")
+        ranking.check_ranking(self.ranking, self.ranking_pool)
         for name in ("goal_weight_scale", "collide_weight_scale", "normal_weight_scale"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -335,7 +341,7 @@ def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, g
         if config.ablation == "V5":
             order = jax.random.permutation(k_rank, scfg.num_samples)
         else:
-            order = jnp.argsort(out.total_cost)
+            order = ranking.rank_order(out.total_cost, out.trajectories, config.ranking, config.ranking_pool)
         return jax.tree.map(lambda a: a[order], out), order
 
     out, order = jax.vmap(one)(ctx, scene, contact, goal_cond, keys[:, 1], keys[:, 2])

@@ -191,7 +191,7 @@ def _apply_sampler_overrides(config: diffusion.SamplerConfig, overrides: dict[st
 # AffordanceConfig fields a release may set (its "affordance" section): inference settings outside the sampler;
 # "readout" holds the coarse.ReadoutConfig fields of RELEASE_READOUT_FIELDS.
 RELEASE_AFFORDANCE_FIELDS = ("normal_window", "normal_radius", "readout", "goal_weight_scale", "collide_weight_scale",
-                             "normal_weight_scale")
+                             "normal_weight_scale", "ranking", "ranking_pool")
 RELEASE_READOUT_FIELDS = ("contact_depth",)
 
 
