@@ -14,7 +14,8 @@ measures each one's displacement against the true path's (``envs.policies.oracle
 - ``backtrack_cm``: how far the sample first moves against the true chord; ``along_cm`` / ``lateral_cm``: its
   progress along the true chord and its distance from the chord's line at every eighth of the horizon (and
   ``true_along_cm``, the true path's progress);
-- the rollout's success, slip, collision, attachment, final DoF and peak grasp force.
+- the rollout's success, slip, collision, attachment, final DoF and peak grasp force;
+- ``displacement_mm``: the sample's displacement itself, every fourth waypoint (whole mm).
 
 Per view it then reports whether the sample set holds a success at all (an oracle ranking's ceiling), the
 rank of the first success, how well the ranking cost and the geometric errors separate the successes, and
@@ -75,6 +76,14 @@ def consensus_picks(cost: np.ndarray, traj: np.ndarray) -> dict[str, int]:
     from vidbot_jax.ranking import rank_order
 
     return {f"consensus_pool{k}": int(rank_order(cost, traj, "consensus", k)[0]) for k in CONSENSUS_POOLS}
+
+
+def displacement_mm(traj: np.ndarray, every: int = 4) -> list[list[int]]:
+    """(H, 3) trajectory -> its displacement from the first waypoint at every ``every``-th waypoint and the last
+    (camera frame, whole mm): enough to try other ranking rules on the record without re-running it."""
+    d = traj - traj[0]
+    idx = sorted(set(range(0, len(d), every)) | {len(d) - 1})
+    return [[int(round(1000.0 * float(x))) for x in d[i]] for i in idx]
 
 
 def view_summary(rows: list[dict], picks: dict[str, int] | None = None) -> dict:
@@ -167,7 +176,7 @@ def main(argv=None) -> dict:
             cost = np.asarray(aff.total_cost[0])
             terms = {k: np.asarray(v[0]) for k, v in aff.costs.items()}
             rows = [{"rank": j, "total_cost": float(cost[j]), "costs": {k: float(v[j]) for k, v in terms.items()},
-                     **sample_geometry(traj[j], gt, normal),
+                     **sample_geometry(traj[j], gt, normal), "displacement_mm": displacement_mm(traj[j]),
                      **{k: v[j].item() for k, v in outcome.items()}} for j in range(n)]
             summ = view_summary(rows, consensus_picks(cost, traj))
             res["views"].append({"task": spec.task_id, "view": v, **summ, "samples": rows})
