@@ -19,8 +19,8 @@ measures each one's displacement against the true path's (``envs.policies.oracle
 
 Per view it then reports whether the sample set holds a success at all (an oracle ranking's ceiling), the
 rank of the first success, how well the ranking cost and the geometric errors separate the successes, and
-whether the sample that the consensus ranking (``vidbot_jax.ranking``, over all N or the k cheapest) would
-execute succeeds (``consensus_pool{k}_success``).
+whether the sample that another ranking rule (``vidbot_jax.ranking``: consensus, kinematic; over all N or
+the k cheapest) would execute succeeds (``{rule}_pool{k}_success``).
 
     JAX_PLATFORMS=cpu MUJOCO_GL=egl python experiments/sample_paths.py --tasks T02,T07,T08 --out s.json
 
@@ -67,15 +67,16 @@ def sample_geometry(traj: np.ndarray, true_traj: np.ndarray, normal: np.ndarray)
             "true_along_cm": [round(100.0 * float(a), 1) for a in (dg @ u)[::every]]}
 
 
-CONSENSUS_POOLS = (0, 5, 10, 20)  # vidbot_jax.ranking's consensus rule over all samples (0) or the k cheapest
+RANKING_POOLS = (0, 5, 10, 20)  # vidbot_jax.ranking's other rules over all samples (0) or the k cheapest
+OTHER_RANKINGS = ("consensus", "kinematic")
 
 
-def consensus_picks(cost: np.ndarray, traj: np.ndarray) -> dict[str, int]:
-    """(N,) costs and (N, H, 3) trajectories of one view -> the index of the sample each consensus ranking
-    (``CONSENSUS_POOLS``) would execute."""
+def ranking_picks(cost: np.ndarray, traj: np.ndarray) -> dict[str, int]:
+    """(N,) costs and (N, H, 3) trajectories of one view -> the index of the sample each other ranking
+    (``OTHER_RANKINGS`` x ``RANKING_POOLS``) would execute."""
     from vidbot_jax.ranking import rank_order
 
-    return {f"consensus_pool{k}": int(rank_order(cost, traj, "consensus", k)[0]) for k in CONSENSUS_POOLS}
+    return {f"{m}_pool{k}": int(rank_order(cost, traj, m, k)[0]) for m in OTHER_RANKINGS for k in RANKING_POOLS}
 
 
 def displacement_mm(traj: np.ndarray, every: int = 4) -> list[list[int]]:
@@ -178,7 +179,7 @@ def main(argv=None) -> dict:
             rows = [{"rank": j, "total_cost": float(cost[j]), "costs": {k: float(v[j]) for k, v in terms.items()},
                      **sample_geometry(traj[j], gt, normal), "displacement_mm": displacement_mm(traj[j]),
                      **{k: v[j].item() for k, v in outcome.items()}} for j in range(n)]
-            summ = view_summary(rows, consensus_picks(cost, traj))
+            summ = view_summary(rows, ranking_picks(cost, traj))
             res["views"].append({"task": spec.task_id, "view": v, **summ, "samples": rows})
             print(json.dumps({"task": spec.task_id, "view": v, **summ, "elapsed_s": round(time.time() - t0)}),
                   flush=True)
@@ -187,8 +188,8 @@ def main(argv=None) -> dict:
     vs = res["views"]
     res["overall"] = {"views": len(vs), "best_ranked_success": sum(v["best_ranked_success"] for v in vs),
                       "views_with_a_success": sum(v["successes"] > 0 for v in vs),
-                      **{f"consensus_pool{k}_success": sum(v[f"consensus_pool{k}_success"] for v in vs)
-                         for k in CONSENSUS_POOLS},
+                      **{f"{m}_pool{k}_success": sum(v[f"{m}_pool{k}_success"] for v in vs)
+                         for m in OTHER_RANKINGS for k in RANKING_POOLS},
                       "samples": sum(v["n"] for v in vs), "sample_successes": sum(v["successes"] for v in vs),
                       "wall_s": round(time.time() - t0)}
     if args.out:

@@ -49,3 +49,26 @@ def test_bad_ranking_settings_raise():
         ranking.rank_order(jnp.zeros(2), t, "median")
     with pytest.raises(ValueError, match="ranking_pool"):
         ranking.check_ranking("consensus", -1)
+
+
+def test_kinematic_residual_is_zero_on_lines_and_arcs_and_measures_a_bend():
+    h = np.linspace(0.0, 1.0, 20)
+    line = np.stack([0.3 * h, 0.1 * h, -0.2 * h], axis=1)
+    ang = 1.2 * h
+    arc = np.stack([0.5 * np.cos(ang), 0.5 * np.sin(ang), 0 * h], axis=1) @ np.linalg.qr(
+        np.random.default_rng(0).normal(size=(3, 3)))[0]
+    assert float(ranking.kinematic_residual(jnp.asarray(line, jnp.float32))) < 1e-4
+    assert float(ranking.kinematic_residual(jnp.asarray(arc, jnp.float32))) < 1e-4
+    # a path that goes 20 cm along x and then 20 cm along y is neither: its residual is centimetres
+    zig = np.concatenate([np.stack([0.2 * h, 0 * h, 0 * h], 1), np.stack([0.2 + 0 * h, 0.2 * h, 0.1 * h ** 2], 1)])
+    assert 0.005 < float(ranking.kinematic_residual(jnp.asarray(zig, jnp.float32))) < 0.1
+
+
+def test_kinematic_ranking_prefers_the_arc_over_a_wobbly_path():
+    h = np.linspace(0.0, 1.0, 20)
+    ang = 1.0 * h
+    arc = np.stack([0.4 * np.cos(ang) - 0.4, 0.4 * np.sin(ang), 0 * h], axis=1)
+    wobbly = arc + np.stack([0 * h, 0 * h, 0.03 * np.sin(6 * np.pi * h)], axis=1)
+    t = jnp.asarray(np.stack([wobbly, arc]), jnp.float32)
+    np.testing.assert_array_equal(ranking.rank_order(jnp.array([0.0, 1.0]), t, "kinematic"), [1, 0])
+    np.testing.assert_array_equal(ranking.rank_order(jnp.array([0.0, 1.0]), t, "kinematic", pool=1), [0, 1])
