@@ -106,6 +106,11 @@ def test_config_for_instruction_uses_verb_preset():
     assert (float(w.goal), float(w.collide), float(w.normal)) == (400.0, 200.0, 100.0)
     with pytest.raises(ValueError, match="goal_weight_scale must be"):
         dataclasses.replace(CFG, goal_weight_scale=-1.0)
+    kin = dataclasses.replace(CFG, ranking="kinematic")
+    assert affordance.config_for_instruction("open the cabinet", kin)[0].ranking == "kinematic"
+    assert affordance.config_for_instruction("pick up the can", kin)[0].ranking == "cost"
+    cons = dataclasses.replace(CFG, ranking="consensus")
+    assert affordance.config_for_instruction("pick up the can", cons)[0].ranking == "consensus"
 
 
 def test_buffer_goal_points_replace_the_goal_candidates_of_j_goal(setup):

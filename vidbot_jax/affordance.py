@@ -76,10 +76,12 @@ class AffordanceConfig:
 def config_for_instruction(instruction: str, base: AffordanceConfig = AffordanceConfig()) -> tuple[
         AffordanceConfig, guidance.GuidanceWeights]:
     """The verb preset (DESIGN §5) applied to ``base``: its TSDF resolution and object points, and its weights
-    times ``base``'s ``*_weight_scale`` factors."""
+    times ``base``'s ``*_weight_scale`` factors. The ``kinematic`` ranking holds for the articulate preset only
+    (its parts have one DoF); the pick preset's objects move freely, so it ranks those by cost."""
     preset = guidance.preset_for_instruction(instruction)
+    rank = "cost" if base.ranking == "kinematic" and preset.name != guidance.ARTICULATE.name else base.ranking
     cfg = dataclasses.replace(base, guidance_resolution=preset.tsdf_resolution,
-                              include_object_points=preset.include_object_points)
+                              include_object_points=preset.include_object_points, ranking=rank)
     w = preset.weights
     return cfg, w.replace(goal=w.goal * base.goal_weight_scale, collide=w.collide * base.collide_weight_scale,
                           normal=w.normal * base.normal_weight_scale)
