@@ -4,10 +4,12 @@ Protocol (DESIGN §7): the gripper starts 0.2 m back from the contact point alon
 inward surface normal) with its grasp frame's z axis along that direction (``envs.grippers.grasp_rotation``);
 it approaches the contact, settles, and the grasp is attempted: it attaches only if the grasp point lies within
 ``attach_tol`` outside / ``attach_depth`` inside the target part's surface (signed distance to the part's grasp
-primitives), as a ``connect`` equality (a point attachment the part can turn in) for articulated parts or a
-``weld`` for free objects. The gripper then follows the H waypoints ``c + (tau_h - tau_1)`` at constant
-orientation, interpolated over ``steps_per_waypoint`` control steps each, and holds the last one. The attachment
-is released for good (slip) when its constraint force exceeds the gripper's break-away force.
+primitives; with ``ExecConfig.attach_from = "jaw_tips"`` the outside tolerance is measured from the jaws' tips,
+which reach ``GripperSpec.jaw_reach`` beyond the grasp point), as a ``connect`` equality (a point attachment
+the part can turn in) for articulated parts or a ``weld`` for free objects. The gripper then follows the H
+waypoints ``c + (tau_h - tau_1)`` at constant orientation, interpolated over ``steps_per_waypoint`` control steps
+each, and holds the last one. The attachment is released for good (slip) when its constraint force exceeds the
+gripper's break-away force.
 
 The gripper is a Cartesian impedance controller: position actuators on three world-aligned slide joints (stiffness
 ``envs.scene.GRIP_KP``, damping ``GRIP_DAMPING``), orientation rigid. A trajectory that drags a part off its
@@ -49,6 +51,7 @@ from envs.instance import TaskArrays, TaskInstance
 from vidbot_jax.train import sharding
 
 H_DEFAULT = 80
+ATTACH_FROM = ("grasp_point", "jaw_tips")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +66,18 @@ class ExecConfig:
     attach_tol: float = 0.006  # m outside the surface
     attach_depth: float = 0.03  # m inside the surface
     collision_depth: float = 0.001  # m of penetration that counts as a collision
+    # what attach_tol is measured from: "grasp_point" (every recorded run so far) or "jaw_tips", the grasp point
+    # less the gripper's jaw reach (envs.grippers.GripperSpec.jaw_reach): the jaws' rounded tips touch a flat
+    # part 9-13 mm before the grasp point could, so from the grasp point a flat panel attaches only when pressed
+    attach_from: str = "grasp_point"
+
+    def __post_init__(self):
+        if self.attach_from not in ATTACH_FROM:
+            raise ValueError(f"attach_from must be one of {ATTACH_FROM}; got {self.attach_from!r}")
+
+    def attach_distance(self, sdf, jaw_reach):
+        """The distance that ``attach_tol`` bounds, from the grasp point's signed distance to the part (m)."""
+        return sdf - jaw_reach if self.attach_from == "jaw_tips" else sdf
 
     def n_steps(self, H: int) -> int:
         return self.approach_steps + self.settle_steps + (H - 1) * self.steps_per_waypoint + self.hold_steps
@@ -350,7 +365,7 @@ def _rollout_mjx(m: mjx.Model, ta: TaskArrays, contact, approach, traj, cam_from
         xp_, xm = d.xpos[ta.part_body], d.xmat[ta.part_body]
         local = xm.T @ (gp - xp_)
         sdf = P.sdf_prims(local, prims, xp=jnp)
-        ok = (sdf <= cfg.attach_tol) & (sdf >= -cfg.attach_depth)
+        ok = (cfg.attach_distance(sdf, ta.jaw_reach) <= cfg.attach_tol) & (sdf >= -cfg.attach_depth)
         now = (k == t_att) & ok
         z3 = jnp.zeros(3, gp.dtype)
         if weld:  # data: anchor on body2 (object frame), anchor on body1 (gripper), relpose quat, torquescale
@@ -610,7 +625,7 @@ def execute_cpu(instance: TaskInstance, aff: Affordance, cam_from_world, cfg: Ex
                     R, x = d.xmat[pb].reshape(3, 3), d.xpos[pb]
                     local = R.T @ (d.xpos[gb] - x)
                     asdf = float(P.sdf_prims(local, prims, xp=np))
-                    if -cfg.attach_depth <= asdf <= cfg.attach_tol:
+                    if -cfg.attach_depth <= asdf and cfg.attach_distance(asdf, float(ta.jaw_reach)) <= cfg.attach_tol:
                         if weld:
                             qg = d.xquat[gb].copy()
                             qg[1:] *= -1

@@ -216,6 +216,7 @@ def external_task(xml: str, *, grasp_site: str, success: tuple[float, float], go
         success_lo=np.float32(max(lo, -1e9)), success_hi=np.float32(min(hi, 1e9)),
         prim_type=packed["type"], prim_size=packed["size"], prim_pos=packed["pos"], prim_rot=packed["rot"],
         robot_mask=robot, object_mask=objm, support_mask=sup, break_force=np.float32(grip.break_force),
+        jaw_reach=np.float32(grip.jaw_reach),
         qpos_init=qpos.astype(np.float32))
     # views around the grasp site
     d = mujoco.MjData(m)

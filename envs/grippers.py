@@ -48,6 +48,18 @@ class GripperSpec:
     break_force: float
     aperture: float
 
+    @property
+    def jaw_reach(self) -> float:
+        """m: how far the jaws' collision capsules reach beyond the grasp point along the approach (+z). Their
+        rounded tips touch a flat surface first, so the grasp point stops this far in front of it."""
+        reach = -np.inf
+        for cap in self.collision[1:]:
+            radius, half = cap.size
+            axis = P.quat_to_mat(cap.quat)[:, 2]
+            for sign in (-1.0, 1.0):
+                reach = max(reach, float(np.asarray(cap.pos)[2] + sign * half * axis[2]) + radius)
+        return reach
+
 
 def _franka() -> GripperSpec:
     # Franka Hand: TCP 0.1034 m from the flange, finger base 0.0584 m, palm capsule r 0.04 / half-length 0.06 at

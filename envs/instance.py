@@ -38,6 +38,7 @@ class TaskArrays:
       robot_mask: (ngeom,) gripper geoms; object_mask: (ngeom,) free-object geoms.
       support_mask: (ngeom,) geoms the object rests on initially (its contacts with them never count).
       break_force: () N, grasp break-away force of the gripper.
+      jaw_reach: () m, how far the gripper's jaws reach beyond its grasp point (``GripperSpec.jaw_reach``).
       qpos_init: (nq,) initial state (gripper slides filled per rollout).
     """
 
@@ -56,6 +57,7 @@ class TaskArrays:
     object_mask: np.ndarray
     support_mask: np.ndarray
     break_force: np.ndarray
+    jaw_reach: np.ndarray
     qpos_init: np.ndarray
 
     @property
@@ -257,6 +259,7 @@ def build_task(task_id: str, seed: int = 0, gripper: str = "franka") -> TaskInst
         success_lo=np.float32(max(spec.success_lo, -1e9)), success_hi=np.float32(min(spec.success_hi, 1e9)),
         prim_type=packed["type"], prim_size=packed["size"], prim_pos=packed["pos"], prim_rot=packed["rot"],
         robot_mask=robot, object_mask=obj_mask, support_mask=support, break_force=np.float32(grip.break_force),
+        jaw_reach=np.float32(grip.jaw_reach),
         qpos_init=qpos.astype(np.float32),
     )
     tgt = scene.part if scene.part is not None else scene.obj

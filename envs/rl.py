@@ -150,7 +150,7 @@ class AffordanceEnv:
         xp_, xm = d.xpos[ta.part_body], d.xmat[ta.part_body]
         local = xm.T @ (gp - xp_)
         sdf = P.sdf_prims(local, ta.prims, xp=jnp)
-        near = (sdf <= cfg.attach_tol) & (sdf >= -cfg.attach_depth)
+        near = (cfg.attach_distance(sdf, ta.jaw_reach) <= cfg.attach_tol) & (sdf >= -cfg.attach_depth)
         was = state.info["attached"]
         now = want & ~was & near
         eq_data = state.info["eq_data"]

@@ -31,6 +31,7 @@ from benchmark import (  # noqa: E402
     apply_model_args,
     checkpoint_config,
     collect_all,
+    exec_config,
     execute_all,
     protocol_config,
 )
@@ -46,7 +47,6 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     apply_model_args(args)
 
-    from envs.executor import ExecConfig
     from envs.protocol import (
         ABLATION_NAMES,
         PAPER_TABLE2,
@@ -73,7 +73,7 @@ def main(argv=None) -> dict:
     t_exec = time.time() - t1
     tids = [t.task_id for t in parse_tasks(args.tasks)]
     config = {"experiment": "ablation", "policies": policies, "protocols": protocols, **protocol_config(args),
-              "exec": dataclasses.asdict(ExecConfig()), **checkpoint_config(),
+              "exec": dataclasses.asdict(exec_config(args)), **checkpoint_config(),
               "argv": sys.argv[1:] if argv is None else list(argv), "git": git_state()}
     summaries = {proto: {} for proto in protocols}
     records = {proto: {} for proto in protocols}

@@ -47,6 +47,9 @@ def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
     ap.add_argument("--devices", type=int, default=0,
                     help="MJX: split the rollouts over this many local devices (0: all visible; 1: one device)")
     ap.add_argument("--checkpoint", default=None, help="release folder for learned policies")
+    ap.add_argument("--attach-from", default="grasp_point", choices=("grasp_point", "jaw_tips"),
+                    help="executor: what the grasp's attach tolerance is measured from (ExecConfig.attach_from; "
+                         "grasp_point: every recorded run; jaw_tips: the jaws' tips, which touch a flat part first)")
     ap.add_argument("--conv-impl", default=None, choices=("xla", "matmul"),
                     help="learned policies: how the fine model's U-Net computes its convolutions (FineConfig."
                          "conv_impl; default the release's, xla). matmul: the same function, 1.7x faster sampling "
@@ -115,9 +118,15 @@ def sweep_devices(args) -> list:
     return local[:n] if args.backend == "mjx" else local[:1]
 
 
+def exec_config(args):
+    """The executor settings the command line asks for (``--attach-from``)."""
+    from envs.executor import ExecConfig
+
+    return ExecConfig(attach_from=getattr(args, "attach_from", "grasp_point"))
+
+
 def execute_all(groups: dict, args) -> dict:
     """Executes every group's trials in one ``run_chunked`` call; -> {group: results}."""
-    from envs.executor import ExecConfig
     from envs.protocol import run_chunked
     from vidbot_jax.train.sharding import data_mesh
 
@@ -127,7 +136,7 @@ def execute_all(groups: dict, args) -> dict:
         flat += tr
     devices = sweep_devices(args)
     mesh = data_mesh(devices) if len(devices) > 1 else None
-    res = run_chunked(flat, args.backend, ExecConfig(), chunk=args.chunk or None, mesh=mesh)
+    res = run_chunked(flat, args.backend, exec_config(args), chunk=args.chunk or None, mesh=mesh)
     return {g: res[a:b] for g, (a, b) in spans.items()}
 
 
@@ -139,7 +148,6 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     apply_model_args(args)
 
-    from envs.executor import ExecConfig
     from envs.protocol import (
         PAPER_TABLE1,
         PAPER_TABLE1_TASKS,
@@ -175,7 +183,7 @@ def main(argv=None) -> dict:
     paper = PAPER_TABLE1_TASKS[row] if row else None  # this policy's paper row, per task and mean
     references = {k: v for k, v in PAPER_TABLE1.items() if k != row}  # the other Table 1 rows
     config = {"experiment": "benchmark", "policy": args.policy, "protocols": protocols, **protocol_config(args),
-              "exec": dataclasses.asdict(ExecConfig()), **checkpoint_config(),
+              "exec": dataclasses.asdict(exec_config(args)), **checkpoint_config(),
               "argv": sys.argv[1:] if argv is None else list(argv), "git": git_state()}
     summaries, records, md = {}, {}, [f"# Benchmark: {args.policy}", ""]
     for proto in protocols:

@@ -40,10 +40,23 @@ def same_release(cfg: dict, first: dict) -> bool:
     return cfg.get("checkpoint") == first.get("checkpoint")
 
 
+# ExecConfig fields added after runs were first recorded, with the value those earlier runs used
+EXEC_ADDED_DEFAULTS = {"attach_from": "grasp_point"}
+
+
+def matched_value(cfg: dict, key: str):
+    """``cfg[key]`` as compared across runs (an older run's executor settings completed with the value that it
+    used for fields added since, ``EXEC_ADDED_DEFAULTS``)."""
+    value = cfg.get(key)
+    if key == "exec" and isinstance(value, dict):
+        value = {**EXEC_ADDED_DEFAULTS, **value}
+    return value
+
+
 def check_matched(cfg: dict, first: dict, keys: tuple[str, ...], src: str, first_src: str) -> None:
     """ValueError naming the first of ``keys`` (or the release) on which ``cfg`` differs from ``first``."""
     for key in keys:
-        if cfg.get(key) != first.get(key):
+        if matched_value(cfg, key) != matched_value(first, key):
             raise ValueError(f"{src}: config {key!r} is {cfg.get(key)!r} but {first_src} has "
                              f"{first.get(key)!r}; only runs that measure the same thing can be pooled")
     if not same_release(cfg, first):

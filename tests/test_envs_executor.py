@@ -131,6 +131,32 @@ def test_grasp_fails_away_from_the_surface():
     assert not r.attached[0] and not r.success[0] and r.attach_sdf[0] > 0.02
 
 
+def _panel_contact(task="T05", along=0.15, depth=0.03):
+    """The true affordance of ``task`` (seed 0, view 0) moved ``along`` m beside the handle along the door and
+    ``depth`` m deeper along the approach: a contact on the flat panel behind the handle's standoff."""
+    inst = build_task(task, 0)
+    cam = inst.views[0].cam_from_world
+    g = oracle_affordance(inst, cam)
+    c, a, t = (np.asarray(x, np.float32) for x in (g.contact, g.approach, g.trajectory))
+    n = a[0] / np.linalg.norm(a[0])
+    u = np.cross(n, [0.0, 1.0, 0.0])
+    w = np.cross(n, u / np.linalg.norm(u))
+    cc = c + (along * w + depth * n)[None]
+    return inst, cam, Affordance(cc, a, t - t[:, :1] + cc[:, None])
+
+
+def test_jaw_tips_attach_a_contact_on_a_flat_panel_that_the_grasp_point_cannot_reach():
+    """The Franka jaws' tips reach 9 mm beyond the grasp point, so on a flat panel the grasp point stops 6-15 mm
+    short: outside attach_tol from the grasp point, inside it from the tips."""
+    inst, cam, aff = _panel_contact()
+    r = execute_cpu(inst, aff, cam)
+    assert not r.attached[0] and 0.006 < r.attach_sdf[0] < 0.006 + inst.gripper.jaw_reach
+    r = execute_cpu(inst, aff, cam, ExecConfig(attach_from="jaw_tips"))
+    assert r.attached[0] and r.success[0]
+    with pytest.raises(ValueError, match="attach_from must be one of"):
+        ExecConfig(attach_from="palm")
+
+
 def test_plan_targets_schedule():
     cfg = ExecConfig()
     c = np.array([0.0, 0.0, 1.0])

@@ -26,6 +26,13 @@ def test_franka_dimensions():
     assert palm.size == pytest.approx((0.04, 0.06))  # Menagerie mjx_hand capsule
     assert palm.pos[2] == pytest.approx(0.03 - 0.1034)
     assert g.break_force == 70.0 and g.mass == pytest.approx(0.73)
+    assert g.jaw_reach == pytest.approx(0.009)  # the jaw capsules (r 9 mm) end at the grasp point's depth
+
+
+def test_jaw_reach_of_every_gripper_is_its_jaw_tip_beyond_the_grasp_point():
+    for g in GRIPPERS.values():
+        tips = [np.asarray(c.pos)[2] + c.size[1] + c.size[0] for c in g.collision[1:]]  # jaws lie along z
+        assert g.jaw_reach == pytest.approx(max(tips)) and 0.005 < g.jaw_reach < 0.02
 
 
 @pytest.mark.parametrize("name", sorted(GRIPPERS))

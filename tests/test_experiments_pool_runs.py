@@ -75,3 +75,16 @@ def test_runs_of_one_release_pool_by_digest_whatever_its_folder(two_runs):
     b["config"].pop("release_digest")  # a run from before digests were recorded: matched by folder
     with pytest.raises(ValueError, match="release None"):
         pool_runs.pool([a, b], "extended")
+
+
+def test_runs_recorded_before_attach_from_pool_with_grasp_point_runs_only(two_runs):
+    import pool_runs
+
+    _, dirs = two_runs
+    old, new = pool_runs.load_metrics(dirs[0]), pool_runs.load_metrics(dirs[1])
+    assert new["config"]["exec"]["attach_from"] == "grasp_point"
+    del old["config"]["exec"]["attach_from"]  # as every run recorded before the field existed
+    assert pool_runs.pool([old, new], "extended")["records"]
+    new["config"]["exec"]["attach_from"] = "jaw_tips"
+    with pytest.raises(ValueError, match="'exec'"):
+        pool_runs.pool([old, new], "extended")
