@@ -45,6 +45,8 @@ def main(argv=None) -> dict:
     add_common_args(ap, ",".join(ABLATION_TASKS))
     ap.add_argument("--out-dir", default="results/ablation", help="'' to write nothing")
     args = ap.parse_args(argv)
+    if "," in args.attach_from:
+        raise SystemExit("ablation.py takes one --attach-from value (benchmark.py takes a list)")
     apply_model_args(args)
 
     from envs.protocol import (

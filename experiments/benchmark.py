@@ -30,6 +30,17 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
+def attach_from_list(text: str) -> str:
+    """argparse type of ``--attach-from``: comma-separated ``envs.executor.ATTACH_FROM`` values."""
+    from envs.executor import ATTACH_FROM
+
+    values = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [v for v in values if v not in ATTACH_FROM]
+    if not values or bad:
+        raise argparse.ArgumentTypeError(f"expected comma-separated values of {ATTACH_FROM}; got {text!r}")
+    return ",".join(values)
+
+
 def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
     ap.add_argument("--protocol", default="both", choices=("paper", "extended", "both"))
     ap.add_argument("--tasks", default=tasks_default, help="'all' or comma-separated task ids")
@@ -47,9 +58,11 @@ def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
     ap.add_argument("--devices", type=int, default=0,
                     help="MJX: split the rollouts over this many local devices (0: all visible; 1: one device)")
     ap.add_argument("--checkpoint", default=None, help="release folder for learned policies")
-    ap.add_argument("--attach-from", default="grasp_point", choices=("grasp_point", "jaw_tips"),
+    ap.add_argument("--attach-from", default="grasp_point", type=attach_from_list,
                     help="executor: what the grasp's attach tolerance is measured from (ExecConfig.attach_from; "
-                         "grasp_point: every recorded run; jaw_tips: the jaws' tips, which touch a flat part first)")
+                         "grasp_point: every recorded run; jaw_tips: the jaws' tips, which touch a flat part first); "
+                         "benchmark.py takes a comma-separated list: the same trials executed under each, one run "
+                         "folder per value under OUT_DIR/attach_<value>")
     ap.add_argument("--conv-impl", default=None, choices=("xla", "matmul"),
                     help="learned policies: how the fine model's U-Net computes its convolutions (FineConfig."
                          "conv_impl; default the release's, xla). matmul: the same function, 1.7x faster sampling "
@@ -148,19 +161,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     apply_model_args(args)
 
-    from envs.protocol import (
-        PAPER_TABLE1,
-        PAPER_TABLE1_TASKS,
-        POLICY_PAPER_ROW,
-        bar_plot,
-        git_state,
-        markdown_table,
-        new_run_dir,
-        parse_protocols,
-        results_digest,
-        summarize_with_intervals,
-        trial_records,
-    )
+    from envs.protocol import parse_protocols
     from envs.tasks import parse_tasks
 
     protocols = parse_protocols(args.protocol)
@@ -175,6 +176,33 @@ def main(argv=None) -> dict:
             raise SystemExit(f"policy {args.policy} supports only {', '.join(supported)}; got {args.tasks}")
     t0 = time.time()
     trials, t_collect = collect_all([args.policy], protocols, args)
+    attach_froms = [v.strip() for v in args.attach_from.split(",") if v.strip()]
+    outs = []
+    for attach_from in attach_froms:  # the same trials executed under each executor setting
+        run_args = argparse.Namespace(**{**vars(args), "attach_from": attach_from})
+        if len(attach_froms) > 1 and args.out_dir:
+            run_args.out_dir = os.path.join(args.out_dir, f"attach_{attach_from}")
+        outs.append(report(run_args, argv, protocols, trials, t_collect, t0))
+    return outs[0]
+
+
+def report(args, argv, protocols: list[str], trials: dict, t_collect: dict, t0: float) -> dict:
+    """Executes the collected ``trials`` under ``args``'s executor settings, writes the run (``args.out_dir``)
+    and prints and returns its summary."""
+    from envs.protocol import (
+        PAPER_TABLE1,
+        PAPER_TABLE1_TASKS,
+        POLICY_PAPER_ROW,
+        bar_plot,
+        git_state,
+        markdown_table,
+        new_run_dir,
+        results_digest,
+        summarize_with_intervals,
+        trial_records,
+    )
+    from envs.tasks import parse_tasks
+
     t1 = time.time()
     results = execute_all(trials, args)
     t_exec = time.time() - t1

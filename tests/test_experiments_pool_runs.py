@@ -88,3 +88,21 @@ def test_runs_recorded_before_attach_from_pool_with_grasp_point_runs_only(two_ru
     new["config"]["exec"]["attach_from"] = "jaw_tips"
     with pytest.raises(ValueError, match="'exec'"):
         pool_runs.pool([old, new], "extended")
+
+
+def test_benchmark_executes_the_same_trials_under_each_attach_from(tmp_path):
+    """--attach-from a,b: one collection, one run folder per executor setting, the same trials in each."""
+    import benchmark
+    import pool_runs
+
+    out = benchmark.main(["--policy", "oracle", "--protocol", "extended", "--tasks", "T05", "--instances", "1",
+                          "--views-per-task", "1", "--trajectories", "1", "--seed", "3", "--backend", "cpu",
+                          "--no-render", "--attach-from", "grasp_point,jaw_tips", "--out-dir", str(tmp_path)])
+    assert out["config"]["exec"]["attach_from"] == "grasp_point"
+    runs = {v: pool_runs.load_metrics(str(next((tmp_path / f"attach_{v}").iterdir())))
+            for v in ("grasp_point", "jaw_tips")}
+    assert runs["jaw_tips"]["config"]["exec"]["attach_from"] == "jaw_tips"
+    keys = [[r["key"] for r in run["trials"]["extended"]] for run in runs.values()]
+    assert keys[0] == keys[1] and len(keys[0]) == 1
+    with pytest.raises(SystemExit):
+        benchmark.main(["--policy", "oracle", "--attach-from", "palm", "--out-dir", ""])
