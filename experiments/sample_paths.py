@@ -15,7 +15,8 @@ measures each one's displacement against the true path's (``envs.policies.oracle
   progress along the true chord and its distance from the chord's line at every eighth of the horizon (and
   ``true_along_cm``, the true path's progress);
 - the rollout's success, slip, collision, attachment, final DoF and peak grasp force;
-- ``displacement_mm``: the sample's displacement itself, every fourth waypoint (whole mm).
+- ``displacement_mm``: the sample's displacement itself, every fourth waypoint (whole mm);
+- with ``--attach-from grasp_point,jaw_tips``, the rollout fields again under each further executor setting.
 
 Per view it then reports whether the sample set holds a success at all (an oracle ranking's ceiling), the
 rank of the first success, how well the ranking cost and the geometric errors separate the successes, and
@@ -124,6 +125,9 @@ def main(argv=None) -> dict:
     for term in ("goal", "collide", "normal"):
         ap.add_argument(f"--{term}-weight-scale", type=float, default=None,
                         help=f"factor on the verb preset's {term} weight (AffordanceConfig.{term}_weight_scale)")
+    ap.add_argument("--attach-from", default="grasp_point",
+                    help="executor attach reference(s), comma-separated (ExecConfig.attach_from); the first fills "
+                         "the record's outcome fields, each other one a sub-record per sample named after it")
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
 
@@ -131,12 +135,15 @@ def main(argv=None) -> dict:
 
     from envs.cameras import observe
     from envs.evaluate import parse_views
-    from envs.executor import execute_cpu
+    from envs.executor import ATTACH_FROM, ExecConfig, execute_cpu
     from envs.instance import build_task
     from envs.learned import predict_observation, to_env_affordance
     from envs.policies import oracle_affordance
     from envs.tasks import parse_tasks
 
+    bad = [m for m in args.attach_from.split(",") if m not in ATTACH_FROM]
+    if bad:
+        raise SystemExit(f"--attach-from: unknown {bad}; expected comma-separated values of {ATTACH_FROM}")
     base_config = None
     changes = {k: v for k, v in (("normal_sign", args.normal_sign), ("normal_soften", args.normal_soften),
                                  ("collision_margin_m", args.collision_margin_m)) if v is not None}
@@ -171,15 +178,23 @@ def main(argv=None) -> dict:
             env_aff = to_env_affordance(aff, top_k=n)  # all N ranked samples from the view's contact
             traj = np.asarray(env_aff.trajectory)  # (N, H, 3)
             normal = -np.asarray(env_aff.approach[0])
-            r = execute_cpu(inst, env_aff, np.asarray(obs.cam_from_world))
-            outcome = {k: np.asarray(getattr(r, k)) for k in ROLLOUT_FIELDS}
+            modes = args.attach_from.split(",")
+            runs = {m: execute_cpu(inst, env_aff, np.asarray(obs.cam_from_world), ExecConfig(attach_from=m))
+                    for m in modes}
+            outcome = {k: np.asarray(getattr(runs[modes[0]], k)) for k in ROLLOUT_FIELDS}
+            also = {m: {k: np.asarray(getattr(runs[m], k)) for k in ROLLOUT_FIELDS} for m in modes[1:]}
             gt = np.asarray(oracle_affordance(inst, obs.cam_from_world, H=traj.shape[1]).trajectory[0])
             cost = np.asarray(aff.total_cost[0])
             terms = {k: np.asarray(v[0]) for k, v in aff.costs.items()}
             rows = [{"rank": j, "total_cost": float(cost[j]), "costs": {k: float(v[j]) for k, v in terms.items()},
                      **sample_geometry(traj[j], gt, normal), "displacement_mm": displacement_mm(traj[j]),
-                     **{k: v[j].item() for k, v in outcome.items()}} for j in range(n)]
+                     **{k: v[j].item() for k, v in outcome.items()},
+                     **{m: {k: v[j].item() for k, v in o.items()} for m, o in also.items()}} for j in range(n)]
             summ = view_summary(rows, ranking_picks(cost, traj))
+            for m, o in also.items():  # the same samples under another executor setting
+                summ[f"{m}_successes"] = int(o["success"].sum())
+                summ[f"{m}_best_ranked_success"] = bool(o["success"][0])
+                summ[f"{m}_attached"] = int(o["attached"].sum())
             res["views"].append({"task": spec.task_id, "view": v, **summ, "samples": rows})
             print(json.dumps({"task": spec.task_id, "view": v, **summ, "elapsed_s": round(time.time() - t0)}),
                   flush=True)
@@ -191,6 +206,8 @@ def main(argv=None) -> dict:
                       **{f"{m}_pool{k}_success": sum(v[f"{m}_pool{k}_success"] for v in vs)
                          for m in OTHER_RANKINGS for k in RANKING_POOLS},
                       "samples": sum(v["n"] for v in vs), "sample_successes": sum(v["successes"] for v in vs),
+                      **{f"{m}_{k}": sum(v[f"{m}_{k}"] for v in vs) for m in args.attach_from.split(",")[1:]
+                         for k in ("successes", "best_ranked_success", "attached")},
                       "wall_s": round(time.time() - t0)}
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=1))

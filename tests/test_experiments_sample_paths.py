@@ -71,3 +71,20 @@ def test_view_summary_splits_each_guidance_term_by_outcome():
     out = view_summary(rows)
     assert out["median_cost_collide_success"] == 0.5 and out["median_cost_collide_failure"] == pytest.approx(0.2)
     assert out["median_cost_goal_success"] == 0.1 and out["median_cost_goal_failure"] == pytest.approx(0.3)
+
+
+def test_other_rankings_picks_and_the_recorded_displacement():
+    from sample_paths import OTHER_RANKINGS, RANKING_POOLS, displacement_mm, ranking_picks, view_summary
+
+    true = _line([1.0, 0.0, 0.0])
+    bent = true + np.linspace(0.0, 1.0, H)[:, None] ** 2 * [0.0, 0.15, 0.0]  # a hooked path, the cheapest
+    traj = np.stack([bent, true, true + [0.0, 0.0, 0.005], true + [0.0, 0.0, -0.005]])
+    picks = ranking_picks(np.array([0.0, 1.0, 2.0, 3.0]), traj)
+    assert set(picks) == {f"{m}_pool{k}" for m in OTHER_RANKINGS for k in RANKING_POOLS}
+    assert picks["kinematic_pool0"] != 0 and picks["consensus_pool0"] != 0  # neither executes the hook
+    rows = [{"success": s, "direction_cos": 1.0, "total_cost": float(i), "path_deviation_cm": 0.0}
+            for i, s in enumerate([False, True, True, True])]
+    out = view_summary(rows, picks)
+    assert not out["best_ranked_success"] and out["kinematic_pool0_success"] and out["consensus_pool0_success"]
+    d = displacement_mm(true)
+    assert d[0] == [0, 0, 0] and d[-1] == [400, 0, 0] and len(d) == 21  # every 4th of 81, and the last
