@@ -157,6 +157,18 @@ def test_jaw_tips_attach_a_contact_on_a_flat_panel_that_the_grasp_point_cannot_r
         ExecConfig(attach_from="palm")
 
 
+@pytest.mark.slow
+def test_mjx_attaches_from_the_jaw_tips_like_cpu():
+    inst, cam, aff = _panel_contact()
+    batch = make_template_batch([inst])
+    for mode in ("grasp_point", "jaw_tips"):
+        cfg = ExecConfig(attach_from=mode)
+        r = execute_mjx(batch, np.zeros(1, int), aff, cam[None], cfg).to_numpy()
+        c = execute_cpu(inst, aff, cam, cfg)
+        assert bool(r.attached[0]) == bool(c.attached[0]) == (mode == "jaw_tips")
+        assert bool(r.success[0]) == bool(c.success[0])
+
+
 def test_plan_targets_schedule():
     cfg = ExecConfig()
     c = np.array([0.0, 0.0, 1.0])
