@@ -9,7 +9,7 @@ Frames: every output is in the observation's camera frame (OpenCV axes), metres.
 
 Ablations (Table 2): V1 no coarse goal (the fine model gets no goal condition and J_goal is off), V2 no J_goal,
 V3 no J_normal, V4 no J_collide, V5 random instead of cost ranking (``AffordanceConfig.ranking`` chooses the
-full model's rule: the paper's cost, or a consensus alternative, ``vidbot_jax.ranking``).
+full model's rule: the paper's cost, or the consensus or kinematic alternative of ``vidbot_jax.ranking``).
 """
 
 from __future__ import annotations
@@ -55,8 +55,9 @@ class AffordanceConfig:
     goal_weight_scale: float = 1.0
     collide_weight_scale: float = 1.0
     normal_weight_scale: float = 1.0
-    # which sample is executed (vidbot_jax.ranking): "cost" (the paper's: lowest J first) or "consensus" (the
-    # medoid of the displacement paths), with ranking_pool > 0 among the lowest-cost ranking_pool samples only
+    # which sample is executed (vidbot_jax.ranking): "cost" (the paper's: lowest J first), "consensus" (the
+    # medoid of the displacement paths) or "kinematic" (the path nearest a line or an arc; articulate preset
+    # only), with ranking_pool > 0 among the lowest-cost ranking_pool samples only
     ranking: str = "cost"
     ranking_pool: int = 0
     ablation: str = "full"
