@@ -135,7 +135,7 @@ def exec_config(args):
     """The executor settings the command line asks for (``--attach-from``)."""
     from envs.executor import ExecConfig
 
-    return ExecConfig(attach_from=getattr(args, "attach_from", "grasp_point"))
+    return ExecConfig(attach_from=args.attach_from)
 
 
 def execute_all(groups: dict, args) -> dict:
@@ -176,7 +176,7 @@ def main(argv=None) -> dict:
             raise SystemExit(f"policy {args.policy} supports only {', '.join(supported)}; got {args.tasks}")
     t0 = time.time()
     trials, t_collect = collect_all([args.policy], protocols, args)
-    attach_froms = [v.strip() for v in args.attach_from.split(",") if v.strip()]
+    attach_froms = args.attach_from.split(",")  # normalised by attach_from_list
     outs = []
     for attach_from in attach_froms:  # the same trials executed under each executor setting
         run_args = argparse.Namespace(**{**vars(args), "attach_from": attach_from})

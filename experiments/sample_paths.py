@@ -110,6 +110,8 @@ def view_summary(rows: list[dict], picks: dict[str, int] | None = None) -> dict:
 
 
 def main(argv=None) -> dict:
+    from benchmark import attach_from_list
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default=ARTICULATED)
     ap.add_argument("--views", default="0,1,2")
@@ -125,7 +127,7 @@ def main(argv=None) -> dict:
     for term in ("goal", "collide", "normal"):
         ap.add_argument(f"--{term}-weight-scale", type=float, default=None,
                         help=f"factor on the verb preset's {term} weight (AffordanceConfig.{term}_weight_scale)")
-    ap.add_argument("--attach-from", default="grasp_point",
+    ap.add_argument("--attach-from", default="grasp_point", type=attach_from_list,
                     help="executor attach reference(s), comma-separated (ExecConfig.attach_from); the first fills "
                          "the record's outcome fields, each other one a sub-record per sample named after it")
     ap.add_argument("--out", default="")
@@ -135,15 +137,12 @@ def main(argv=None) -> dict:
 
     from envs.cameras import observe
     from envs.evaluate import parse_views
-    from envs.executor import ATTACH_FROM, ExecConfig, execute_cpu
+    from envs.executor import ExecConfig, execute_cpu
     from envs.instance import build_task
     from envs.learned import predict_observation, to_env_affordance
     from envs.policies import oracle_affordance
     from envs.tasks import parse_tasks
 
-    bad = [m for m in args.attach_from.split(",") if m not in ATTACH_FROM]
-    if bad:
-        raise SystemExit(f"--attach-from: unknown {bad}; expected comma-separated values of {ATTACH_FROM}")
     base_config = None
     changes = {k: v for k, v in (("normal_sign", args.normal_sign), ("normal_soften", args.normal_soften),
                                  ("collision_margin_m", args.collision_margin_m)) if v is not None}
