@@ -66,10 +66,11 @@ class ExecConfig:
     attach_tol: float = 0.006  # m outside the surface
     attach_depth: float = 0.03  # m inside the surface
     collision_depth: float = 0.001  # m of penetration that counts as a collision
-    # what attach_tol is measured from: "grasp_point" (every recorded run so far) or "jaw_tips", the grasp point
-    # less the gripper's jaw reach (envs.grippers.GripperSpec.jaw_reach): the jaws' rounded tips touch a flat
-    # part 9-13 mm before the grasp point could, so from the grasp point a flat panel attaches only when pressed
-    attach_from: str = "grasp_point"
+    # what attach_tol is measured from: "jaw_tips" (default since 2026-12-24), the grasp point less the gripper's
+    # jaw reach (envs.grippers.GripperSpec.jaw_reach), or "grasp_point" (every run recorded before then): the
+    # jaws' rounded tips touch a flat part 9-13 mm before the grasp point could, so from the grasp point a flat
+    # panel attaches only when pressed into it
+    attach_from: str = "jaw_tips"
 
     def __post_init__(self):
         if self.attach_from not in ATTACH_FROM:

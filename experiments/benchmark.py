@@ -58,9 +58,10 @@ def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
     ap.add_argument("--devices", type=int, default=0,
                     help="MJX: split the rollouts over this many local devices (0: all visible; 1: one device)")
     ap.add_argument("--checkpoint", default=None, help="release folder for learned policies")
-    ap.add_argument("--attach-from", default="grasp_point", type=attach_from_list,
+    ap.add_argument("--attach-from", default="jaw_tips", type=attach_from_list,
                     help="executor: what the grasp's attach tolerance is measured from (ExecConfig.attach_from; "
-                         "grasp_point: every recorded run; jaw_tips: the jaws' tips, which touch a flat part first); "
+                         "jaw_tips (default): the jaws' tips, which touch a flat part first; grasp_point: every run "
+                         "recorded before 2026-12-24); "
                          "benchmark.py takes a comma-separated list: the same trials executed under each, one run "
                          "folder per value under OUT_DIR/attach_<value>")
     ap.add_argument("--conv-impl", default=None, choices=("xla", "matmul"),

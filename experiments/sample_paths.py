@@ -127,7 +127,7 @@ def main(argv=None) -> dict:
     for term in ("goal", "collide", "normal"):
         ap.add_argument(f"--{term}-weight-scale", type=float, default=None,
                         help=f"factor on the verb preset's {term} weight (AffordanceConfig.{term}_weight_scale)")
-    ap.add_argument("--attach-from", default="grasp_point", type=attach_from_list,
+    ap.add_argument("--attach-from", default="jaw_tips", type=attach_from_list,
                     help="executor attach reference(s), comma-separated (ExecConfig.attach_from); the first fills "
                          "the record's outcome fields, each other one a sub-record per sample named after it")
     ap.add_argument("--out", default="")

@@ -147,11 +147,11 @@ def _panel_contact(task="T05", along=0.15, depth=0.03):
 
 def test_jaw_tips_attach_a_contact_on_a_flat_panel_that_the_grasp_point_cannot_reach():
     """The Franka jaws' tips reach 9 mm beyond the grasp point, so on a flat panel the grasp point stops 6-15 mm
-    short: outside attach_tol from the grasp point, inside it from the tips."""
+    short: outside attach_tol from the grasp point, inside it from the tips (the default)."""
     inst, cam, aff = _panel_contact()
-    r = execute_cpu(inst, aff, cam)
+    r = execute_cpu(inst, aff, cam, ExecConfig(attach_from="grasp_point"))
     assert not r.attached[0] and 0.006 < r.attach_sdf[0] < 0.006 + inst.gripper.jaw_reach
-    r = execute_cpu(inst, aff, cam, ExecConfig(attach_from="jaw_tips"))
+    r = execute_cpu(inst, aff, cam)
     assert r.attached[0] and r.success[0]
     with pytest.raises(ValueError, match="attach_from must be one of"):
         ExecConfig(attach_from="palm")

@@ -78,16 +78,17 @@ def test_runs_of_one_release_pool_by_digest_whatever_its_folder(two_runs):
 
 
 def test_runs_recorded_before_attach_from_pool_with_grasp_point_runs_only(two_runs):
+    """Runs from before the field read as grasp_point: they do not pool with a default (jaw_tips) run."""
     import pool_runs
 
     _, dirs = two_runs
     old, new = pool_runs.load_metrics(dirs[0]), pool_runs.load_metrics(dirs[1])
-    assert new["config"]["exec"]["attach_from"] == "grasp_point"
+    assert new["config"]["exec"]["attach_from"] == "jaw_tips"
     del old["config"]["exec"]["attach_from"]  # as every run recorded before the field existed
-    assert pool_runs.pool([old, new], "extended")["records"]
-    new["config"]["exec"]["attach_from"] = "jaw_tips"
     with pytest.raises(ValueError, match="'exec'"):
         pool_runs.pool([old, new], "extended")
+    new["config"]["exec"]["attach_from"] = "grasp_point"
+    assert pool_runs.pool([old, new], "extended")["records"]
 
 
 def test_benchmark_executes_the_same_trials_under_each_attach_from(tmp_path):
@@ -98,7 +99,7 @@ def test_benchmark_executes_the_same_trials_under_each_attach_from(tmp_path):
     out = benchmark.main(["--policy", "oracle", "--protocol", "extended", "--tasks", "T05", "--instances", "1",
                           "--views-per-task", "1", "--trajectories", "1", "--seed", "3", "--backend", "cpu",
                           "--no-render", "--attach-from", "grasp_point,jaw_tips", "--out-dir", str(tmp_path)])
-    assert out["config"]["exec"]["attach_from"] == "grasp_point"
+    assert out["config"]["exec"]["attach_from"] == "grasp_point"  # the summary returned is the first value's
     runs = {v: pool_runs.load_metrics(str(next((tmp_path / f"attach_{v}").iterdir())))
             for v in ("grasp_point", "jaw_tips")}
     assert runs["jaw_tips"]["config"]["exec"]["attach_from"] == "jaw_tips"
