@@ -78,16 +78,19 @@ def render_command(task: str, view: int, out: str, seed: int = 0, width: int = 4
 
 def eval_command(policy: str, tasks: str = "all", trials: int = 5, views: str = "0,1,2", seed: int = 0,
                  out_dir: str = "results/eval", gripper: str = "franka", backend: str = "mjx",
-                 video: bool = True) -> dict:
+                 video: bool = True, attach_from: str = "jaw_tips") -> dict:
     """Runs the evaluation protocol for a registered policy and prints a per-task table.
 
     Writes ``<out_dir>/<timestamp>/metrics.json`` (every trial with its key and scene seed), ``config.json``
-    and one rollout video per task. Unknown policy/task/gripper/backend -> ValueError with the valid names.
+    and one rollout video per task. ``attach_from`` is the executor's ``ExecConfig.attach_from``
+    ("grasp_point" reproduces runs recorded before 2026-12-24). Unknown policy/task/gripper/backend or
+    attach reference -> ValueError with the valid names.
     """
     from rich.console import Console
     from rich.table import Table
 
     from envs.evaluate import evaluate
+    from envs.executor import ExecConfig
     from envs.grippers import get_gripper
     from envs.policies import get_policy
     from envs.tasks import parse_tasks
@@ -95,10 +98,11 @@ def eval_command(policy: str, tasks: str = "all", trials: int = 5, views: str = 
     get_policy(policy)
     parse_tasks(tasks)
     get_gripper(gripper)
+    cfg = ExecConfig(attach_from=attach_from)
     if backend == "mjx":
         enable_compilation_cache()
     metrics = evaluate(policy, tasks=tasks, trials=trials, views=views, seed=seed, gripper=gripper,
-                       backend=backend, out_dir=out_dir, video=video)
+                       backend=backend, out_dir=out_dir, video=video, cfg=cfg)
     t = Table(title=f"eval policy={policy} gripper={gripper} backend={backend} seed={seed}")
     for col in ("task", "n", "success", "collision", "slip", "attached", "final DoF"):
         t.add_column(col, justify="right")

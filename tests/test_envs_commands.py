@@ -42,3 +42,14 @@ def test_eval_command(tmp_path, capsys):
         eval_command("nope", tasks="T01", out_dir=str(tmp_path))
     with pytest.raises(ValueError, match="valid grippers"):
         eval_command("oracle", tasks="T01", gripper="hand", out_dir=str(tmp_path))
+    with pytest.raises(ValueError, match="attach_from must be one of"):
+        eval_command("oracle", tasks="T01", attach_from="palm", out_dir=str(tmp_path))
+
+
+def test_eval_command_records_the_attach_reference(tmp_path):
+    """The default executor attaches from the jaws' tips; --attach-from grasp_point gives the earlier runs'."""
+    for attach_from in ("jaw_tips", "grasp_point"):
+        kw = {} if attach_from == "jaw_tips" else {"attach_from": attach_from}
+        m = eval_command("oracle", tasks="T05", trials=1, views="0", out_dir="", backend="cpu", video=False, **kw)
+        assert m["config"]["exec"]["attach_from"] == attach_from
+        assert m["tasks"]["T05"]["success_rate"] == 1.0

@@ -137,13 +137,15 @@ def eval_(
     gripper: str = typer.Option("franka"),
     backend: str = typer.Option("mjx", help="mjx or mujoco (CPU C MuJoCo)."),
     video: bool = typer.Option(True, help="Write a rollout video per task."),
+    attach_from: str = typer.Option("jaw_tips", help="What the grasp's attach tolerance is measured from: "
+                                    "jaw_tips, or grasp_point (runs recorded before 2026-12-24)."),
 ) -> None:
     """Evaluate a policy on the MJX benchmark (success, collision and slip rates per task)."""
     from envs.commands import eval_command
 
     try:
         eval_command(policy=policy, tasks=tasks, trials=trials, views=views, seed=seed, out_dir=out_dir,
-                     gripper=gripper, backend=backend, video=video)
+                     gripper=gripper, backend=backend, video=video, attach_from=attach_from)
     except ValueError as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e
