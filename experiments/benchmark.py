@@ -42,6 +42,8 @@ def attach_from_list(text: str) -> str:
 
 
 def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
+    from envs.executor import ExecConfig
+
     ap.add_argument("--protocol", default="both", choices=("paper", "extended", "both"))
     ap.add_argument("--tasks", default=tasks_default, help="'all' or comma-separated task ids")
     ap.add_argument("--gripper", default="franka")
@@ -58,7 +60,7 @@ def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
     ap.add_argument("--devices", type=int, default=0,
                     help="MJX: split the rollouts over this many local devices (0: all visible; 1: one device)")
     ap.add_argument("--checkpoint", default=None, help="release folder for learned policies")
-    ap.add_argument("--attach-from", default="jaw_tips", type=attach_from_list,
+    ap.add_argument("--attach-from", default=ExecConfig.attach_from, type=attach_from_list,
                     help="executor: what the grasp's attach tolerance is measured from (ExecConfig.attach_from; "
                          "jaw_tips (default): the jaws' tips, which touch a flat part first; grasp_point: every run "
                          "recorded before 2026-12-24); "

@@ -112,6 +112,8 @@ def view_summary(rows: list[dict], picks: dict[str, int] | None = None) -> dict:
 def main(argv=None) -> dict:
     from benchmark import attach_from_list
 
+    from envs.executor import ExecConfig
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default=ARTICULATED)
     ap.add_argument("--views", default="0,1,2")
@@ -127,7 +129,7 @@ def main(argv=None) -> dict:
     for term in ("goal", "collide", "normal"):
         ap.add_argument(f"--{term}-weight-scale", type=float, default=None,
                         help=f"factor on the verb preset's {term} weight (AffordanceConfig.{term}_weight_scale)")
-    ap.add_argument("--attach-from", default="jaw_tips", type=attach_from_list,
+    ap.add_argument("--attach-from", default=ExecConfig.attach_from, type=attach_from_list,
                     help="executor attach reference(s), comma-separated (ExecConfig.attach_from); the first fills "
                          "the record's outcome fields, each other one a sub-record per sample named after it")
     ap.add_argument("--out", default="")
@@ -137,7 +139,7 @@ def main(argv=None) -> dict:
 
     from envs.cameras import observe
     from envs.evaluate import parse_views
-    from envs.executor import ExecConfig, execute_cpu
+    from envs.executor import execute_cpu
     from envs.instance import build_task
     from envs.learned import predict_observation, to_env_affordance
     from envs.policies import oracle_affordance

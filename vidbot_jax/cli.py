@@ -137,8 +137,9 @@ def eval_(
     gripper: str = typer.Option("franka"),
     backend: str = typer.Option("mjx", help="mjx or mujoco (CPU C MuJoCo)."),
     video: bool = typer.Option(True, help="Write a rollout video per task."),
-    attach_from: str = typer.Option("jaw_tips", help="What the grasp's attach tolerance is measured from: "
-                                    "jaw_tips, or grasp_point (runs recorded before 2026-12-24)."),
+    attach_from: str | None = typer.Option(None, help="What the grasp's attach tolerance is measured from: "
+                                           "jaw_tips (the default), or grasp_point (runs recorded before "
+                                           "2026-12-24)."),
 ) -> None:
     """Evaluate a policy on the MJX benchmark (success, collision and slip rates per task)."""
     from envs.commands import eval_command
