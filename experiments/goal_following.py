@@ -31,6 +31,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from sample_paths import add_weight_scale_args, release_config_with, table1_view_key  # noqa: E402
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -77,43 +80,31 @@ def main(argv=None) -> dict:
     ap.add_argument("--ablation", default="full", help="full or a Table 2 variant (V1..V5)")
     ap.add_argument("--true-goal", action="store_true",
                     help="also draw with the predicted contact + the true displacement as the goal")
-    for term in ("goal", "collide", "normal"):
-        ap.add_argument(f"--{term}-weight-scale", type=float, default=None,
-                        help=f"factor on the verb preset's {term} weight (AffordanceConfig.{term}_weight_scale)")
+    add_weight_scale_args(ap)
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
-
-    import dataclasses
 
     import jax
 
     from envs.cameras import observe
     from envs.evaluate import parse_views
     from envs.instance import build_task
-    from envs.learned import load_model, predict_observation
+    from envs.learned import predict_observation
     from envs.policies import oracle_affordance
     from envs.tasks import parse_tasks
 
-    scales = {f"{k}_weight_scale": v for k, v in (("goal", args.goal_weight_scale),
-                                                   ("collide", args.collide_weight_scale),
-                                                   ("normal", args.normal_weight_scale)) if v is not None}
-    base_config = None
-    if scales:
-        cfg, _, _ = load_model(args.checkpoint)
-        base_config = dataclasses.replace(cfg, **scales)
+    base_config = release_config_with(args)
     specs = parse_tasks(args.tasks)
     views = parse_views(args.views)
-    all_tasks = [s.task_id for s in parse_tasks("all")]
     root = jax.random.PRNGKey(args.seed)
     res: dict = {"what": "the fine stage's sample chords against its goal and the true path (no rollouts)",
                  "config": vars(args), "views": []}
     t0 = time.time()
     for spec in specs:
         inst = build_task(spec.task_id, args.seed, "franka")
-        ti = all_tasks.index(spec.task_id)  # Table 1's key: the task's index among all 13, then the view
         for v in views:
             obs = observe(inst, v)
-            key = jax.random.fold_in(jax.random.fold_in(root, ti), v)
+            key = table1_view_key(root, spec.task_id, v)
             true = np.asarray(oracle_affordance(inst, obs.cam_from_world).trajectory[0])
             chord = true[-1] - true[0]
             row = {"task": spec.task_id, "view": v, "true_len_cm": round(float(np.linalg.norm(chord)) * 100, 1)}

@@ -45,6 +45,43 @@ ARTICULATED = "T01,T02,T03,T04,T05,T06,T07,T08,T09"
 ROLLOUT_FIELDS = ("success", "slip", "collision", "attached", "dof_final", "max_force")
 
 
+WEIGHT_TERMS = ("goal", "collide", "normal")
+
+
+def add_weight_scale_args(ap: argparse.ArgumentParser) -> None:
+    """``--{goal,collide,normal}-weight-scale``: factors on the verb preset's guidance weights."""
+    for term in WEIGHT_TERMS:
+        ap.add_argument(f"--{term}-weight-scale", type=float, default=None,
+                        help=f"factor on the verb preset's {term} weight (AffordanceConfig.{term}_weight_scale)")
+
+
+def release_config_with(args, cost_options: dict | None = None):
+    """The release's own AffordanceConfig with the given weight-scale arguments and cost options replaced, or
+    None when nothing is replaced (predict then uses the release's settings as they are)."""
+    import dataclasses
+
+    from envs.learned import load_model
+
+    scales = {f"{t}_weight_scale": getattr(args, f"{t}_weight_scale") for t in WEIGHT_TERMS
+              if getattr(args, f"{t}_weight_scale") is not None}
+    changes = cost_options or {}
+    if not (scales or changes):
+        return None
+    cfg, _, _ = load_model(args.checkpoint)
+    return dataclasses.replace(cfg, **scales, sampler=dataclasses.replace(
+        cfg.sampler, cost_options=dataclasses.replace(cfg.sampler.cost_options, **changes)))
+
+
+def table1_view_key(root, task_id: str, view: int):
+    """Table 1's key of a view's first trial: the task's index among all 13 folded into ``root``, then the view."""
+    import jax
+
+    from envs.tasks import parse_tasks
+
+    ti = [s.task_id for s in parse_tasks("all")].index(task_id)
+    return jax.random.fold_in(jax.random.fold_in(root, ti), view)
+
+
 def sample_geometry(traj: np.ndarray, true_traj: np.ndarray, normal: np.ndarray) -> dict:
     """(H, 3) sampled and (H, 3) true trajectories and the (3,) contact normal (same frame, metres) -> the
     sample's displacement errors."""
@@ -126,9 +163,7 @@ def main(argv=None) -> dict:
                     help="J_normal's softening (metres) instead of the release's (guidance.normal_cost)")
     ap.add_argument("--collision-margin-m", type=float, default=None,
                     help="J_collide's margin in metres instead of the release's (guidance.collision_penalty)")
-    for term in ("goal", "collide", "normal"):
-        ap.add_argument(f"--{term}-weight-scale", type=float, default=None,
-                        help=f"factor on the verb preset's {term} weight (AffordanceConfig.{term}_weight_scale)")
+    add_weight_scale_args(ap)
     ap.add_argument("--attach-from", default=ExecConfig.attach_from, type=attach_from_list,
                     help="executor attach reference(s), comma-separated (ExecConfig.attach_from); the first fills "
                          "the record's outcome fields, each other one a sub-record per sample named after it")
@@ -145,34 +180,20 @@ def main(argv=None) -> dict:
     from envs.policies import oracle_affordance
     from envs.tasks import parse_tasks
 
-    base_config = None
     changes = {k: v for k, v in (("normal_sign", args.normal_sign), ("normal_soften", args.normal_soften),
                                  ("collision_margin_m", args.collision_margin_m)) if v is not None}
-    scales = {f"{k}_weight_scale": v for k, v in (("goal", args.goal_weight_scale),
-                                                   ("collide", args.collide_weight_scale),
-                                                   ("normal", args.normal_weight_scale)) if v is not None}
-    if changes or scales:  # the release's own settings, with these cost options and weight factors replaced
-        import dataclasses
-
-        from envs.learned import load_model
-
-        cfg, _, _ = load_model(args.checkpoint)
-        base_config = dataclasses.replace(cfg, **scales, sampler=dataclasses.replace(
-            cfg.sampler, cost_options=dataclasses.replace(cfg.sampler.cost_options, **changes)))
+    base_config = release_config_with(args, changes)
     specs = parse_tasks(args.tasks)
     views = parse_views(args.views)
     root = jax.random.PRNGKey(args.seed)
-    all_tasks = [s.task_id for s in parse_tasks("all")]
     res: dict = {"what": "all N ranked samples per view, measured against the true path and executed (CPU)",
                  "config": vars(args), "views": []}
     t0 = time.time()
     for spec in specs:
-        # Table 1 (all 13 tasks) folds the task's index among them into the root key, then the view
-        ti = all_tasks.index(spec.task_id)
         inst = build_task(spec.task_id, args.seed, "franka")
         for v in views:
             obs = observe(inst, v)
-            view_key = jax.random.fold_in(jax.random.fold_in(root, ti), v)
+            view_key = table1_view_key(root, spec.task_id, v)
             aff = predict_observation(obs, view_key, trials=1, checkpoint=args.checkpoint,
                                       ablation=args.ablation, base_config=base_config)
             n = int(np.shape(aff.trajectories)[1])

@@ -88,3 +88,31 @@ def test_other_rankings_picks_and_the_recorded_displacement():
     assert not out["best_ranked_success"] and out["kinematic_pool0_success"] and out["consensus_pool0_success"]
     d = displacement_mm(true)
     assert d[0] == [0, 0, 0] and d[-1] == [400, 0, 0] and len(d) == 21  # every 4th of 81, and the last
+
+
+def test_table1_view_key_folds_the_task_index_then_the_view():
+    import jax
+    from sample_paths import table1_view_key
+
+    root = jax.random.PRNGKey(0)
+    want = jax.random.fold_in(jax.random.fold_in(root, 1), 2)  # T02 is the second of the 13 tasks
+    assert np.array_equal(np.asarray(table1_view_key(root, "T02", 2)), np.asarray(want))
+
+
+def test_release_config_with_replaces_only_what_is_given():
+    import argparse
+
+    from sample_paths import add_weight_scale_args, release_config_with
+
+    from envs.learned import load_model
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--checkpoint", default=None)
+    add_weight_scale_args(ap)
+    assert release_config_with(ap.parse_args([])) is None  # the release as it is
+    cfg = release_config_with(ap.parse_args(["--goal-weight-scale", "4"]), {"collision_margin_m": 0.02})
+    base, _, _ = load_model(None)
+    assert cfg.goal_weight_scale == 4.0 and cfg.normal_weight_scale == base.normal_weight_scale
+    assert cfg.sampler.cost_options.collision_margin_m == 0.02
+    assert cfg.sampler.cost_options.normal_sign == base.sampler.cost_options.normal_sign
+    assert cfg.sampler.smooth_sigma == base.sampler.smooth_sigma
