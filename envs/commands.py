@@ -94,7 +94,9 @@ def eval_command(policy: str, tasks: str = "all", trials: int = 5, views: str = 
     from envs.grippers import get_gripper
     from envs.policies import get_policy
     from envs.tasks import parse_tasks
+    from vidbot_jax.determinism import use_deterministic_gpu_ops
 
+    use_deterministic_gpu_ops()  # before the first array operation starts JAX's backends
     get_policy(policy)
     parse_tasks(tasks)
     get_gripper(gripper)

@@ -30,6 +30,7 @@ from envs.executor import (
 from envs.instance import build_task
 from envs.policies import get_policy
 from envs.tasks import parse_tasks
+from vidbot_jax.determinism import xla_flags_config
 
 BACKENDS = ("mjx", "cpu", "mujoco")  # "mujoco" = "cpu": plain C MuJoCo
 
@@ -229,7 +230,7 @@ def evaluate(policy: str, tasks: str = "all", trials: int = 5, views="0,1,2", se
     t2 = time.time()
     per = summarize(tr, res)
     config = {"policy": policy, "tasks": tasks, "trials": trials, "views": parse_views(views), "seed": seed,
-              "gripper": gripper, "backend": backend, "exec": dataclasses.asdict(cfg)}
+              "gripper": gripper, "backend": backend, "exec": dataclasses.asdict(cfg), **xla_flags_config()}
     metrics = {
         "config": config,
         "tasks": per,

@@ -37,6 +37,7 @@ from benchmark import (  # noqa: E402
 )
 
 from envs.protocol import ABLATION_POLICIES, ABLATION_TASKS  # noqa: E402
+from vidbot_jax import determinism  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -47,6 +48,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     if "," in args.attach_from:
         raise SystemExit("ablation.py takes one --attach-from value (benchmark.py takes a list)")
+    determinism.use_deterministic_gpu_ops()  # before the first array operation starts JAX's backends
     apply_model_args(args)
 
     from envs.protocol import (

@@ -29,6 +29,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from vidbot_jax import determinism  # noqa: E402
+
 
 def attach_from_list(text: str) -> str:
     """argparse type of ``--attach-from``: comma-separated ``envs.executor.ATTACH_FROM`` values."""
@@ -85,7 +87,7 @@ def protocol_config(args) -> dict:
     from envs.protocol import INSTANCE_STRIDE
 
     return {"tasks": args.tasks, "gripper": args.gripper, "backend": args.backend, "seed": args.seed,
-            "conv_impl": os.environ.get("VIDBOT_CONV_IMPL"),
+            "conv_impl": os.environ.get("VIDBOT_CONV_IMPL"), **determinism.xla_flags_config(),
             "render": not args.no_render, "chunk": args.chunk, "devices": len(sweep_devices(args)),
             "paper": {"trials": args.trials, "views": args.views},
             "extended": {"views_per_task": args.views_per_task, "instances": args.instances,
@@ -162,6 +164,7 @@ def main(argv=None) -> dict:
     add_common_args(ap, "all")
     ap.add_argument("--out-dir", default="results/benchmark", help="'' to write nothing")
     args = ap.parse_args(argv)
+    determinism.use_deterministic_gpu_ops()  # before the first array operation starts JAX's backends
     apply_model_args(args)
 
     from envs.protocol import parse_protocols

@@ -34,7 +34,9 @@ def demo(
     cfg = DemoConfig(task=task, seed=seed, view=view, gripper=gripper, checkpoint=checkpoint, num_samples=n,
                      collision=coll, key_seed=key_seed, video=video)
     from envs.commands import enable_compilation_cache
+    from vidbot_jax.determinism import use_deterministic_gpu_ops
 
+    use_deterministic_gpu_ops()
     enable_compilation_cache()
     console.print("[bold]vidbot demo[/bold]: learned affordances on a held-out scene, executed in MuJoCo (CPU)")
     try:
@@ -82,7 +84,9 @@ def infer(
     if bbox is not None and all(v is None for v in bbox):
         bbox = None
     from envs.commands import enable_compilation_cache
+    from vidbot_jax.determinism import use_deterministic_gpu_ops
 
+    use_deterministic_gpu_ops()
     enable_compilation_cache()
     status = console.status("vidbot infer ...")
     try:
