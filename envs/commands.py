@@ -78,12 +78,13 @@ def render_command(task: str, view: int, out: str, seed: int = 0, width: int = 4
 
 def eval_command(policy: str, tasks: str = "all", trials: int = 5, views: str = "0,1,2", seed: int = 0,
                  out_dir: str = "results/eval", gripper: str = "franka", backend: str = "mjx",
-                 video: bool = True, attach_from: str | None = None) -> dict:
+                 video: bool = True, attach_from: str | None = None, break_away: bool = True) -> dict:
     """Runs the evaluation protocol for a registered policy and prints a per-task table.
 
     Writes ``<out_dir>/<timestamp>/metrics.json`` (every trial with its key and scene seed), ``config.json``
     and one rollout video per task. ``attach_from`` sets the executor's ``ExecConfig.attach_from``
-    (None: its default, "jaw_tips"; "grasp_point" reproduces runs recorded before 2026-12-24). Unknown
+    (None: its default, "jaw_tips"; "grasp_point" reproduces runs recorded before 2026-12-24), ``break_away``
+    its ``ExecConfig.break_away`` (False: the grasp never slips, as in the paper's environments). Unknown
     policy/task/gripper/backend or attach reference -> ValueError with the valid names.
     """
     from rich.console import Console
@@ -100,7 +101,8 @@ def eval_command(policy: str, tasks: str = "all", trials: int = 5, views: str = 
     get_policy(policy)
     parse_tasks(tasks)
     get_gripper(gripper)
-    cfg = ExecConfig() if attach_from is None else ExecConfig(attach_from=attach_from)
+    cfg = ExecConfig(break_away=break_away) if attach_from is None else ExecConfig(attach_from=attach_from,
+                                                                                   break_away=break_away)
     if backend == "mjx":
         enable_compilation_cache()
     metrics = evaluate(policy, tasks=tasks, trials=trials, views=views, seed=seed, gripper=gripper,

@@ -9,7 +9,7 @@ which reach ``GripperSpec.jaw_reach`` beyond the grasp point), as a ``connect`` 
 the part can turn in) for articulated parts or a ``weld`` for free objects. The gripper then follows the H
 waypoints ``c + (tau_h - tau_1)`` at constant orientation, interpolated over ``steps_per_waypoint`` control steps
 each, and holds the last one. The attachment is released for good (slip) when its constraint force exceeds the
-gripper's break-away force.
+gripper's break-away force (unless ``ExecConfig.break_away`` is False: the paper's environments' attachment).
 
 The gripper is a Cartesian impedance controller: position actuators on three world-aligned slide joints (stiffness
 ``envs.scene.GRIP_KP``, damping ``GRIP_DAMPING``), orientation rigid. A trajectory that drags a part off its
@@ -71,6 +71,11 @@ class ExecConfig:
     # jaws' rounded tips touch a flat part 9-13 mm before the grasp point could, so from the grasp point a flat
     # panel attaches only when pressed into it
     attach_from: str = "jaw_tips"
+    # True: the attachment is released for good (slip) when its force passes the gripper's break_force, as a real
+    # gripper's hold gives; False: it never is, as in the environments the paper built on (DESIGN §7: they attach
+    # the gripper to the part), so a path that leaves the part's arc or line drags the part by its projection
+    # (max_force still records how hard); the protocol's default is True
+    break_away: bool = True
 
     def __post_init__(self):
         if self.attach_from not in ATTACH_FROM:
@@ -382,7 +387,7 @@ def _rollout_mjx(m: mjx.Model, ta: TaskArrays, contact, approach, traj, cam_from
         d = mjx.step(m.replace(eq_data=eq_data), d)
         f = jnp.linalg.norm(jax.lax.dynamic_slice(d.efc_force, (ta.efc_row0,), (3,)))
         f = jnp.where(att, f, 0.0)
-        slip_now = att & (f > ta.break_force)
+        slip_now = att & (f > ta.break_force) & cfg.break_away
         slipped = slipped | slip_now
         att = att & ~slip_now
         con = d._impl.contact
@@ -646,7 +651,7 @@ def execute_cpu(instance: TaskInstance, aff: Affordance, cam_from_world, cfg: Ex
                                       & (d.efc_id[:d.nefc] == ge))[0]
                     if rows.size:
                         f = float(np.linalg.norm(d.efc_force[rows[:3]]))
-                    if f > float(ta.break_force):
+                    if cfg.break_away and f > float(ta.break_force):
                         slipped, att = True, False
                 fmax = max(fmax, f)
                 if d.ncon:

@@ -46,8 +46,8 @@ def main(argv=None) -> dict:
     add_common_args(ap, ",".join(ABLATION_TASKS))
     ap.add_argument("--out-dir", default="results/ablation", help="'' to write nothing")
     args = ap.parse_args(argv)
-    if "," in args.attach_from:
-        raise SystemExit("ablation.py takes one --attach-from value (benchmark.py takes a list)")
+    if "," in args.attach_from or "," in args.break_away:
+        raise SystemExit("ablation.py takes one --attach-from and one --break-away value (benchmark.py takes lists)")
     determinism.use_deterministic_gpu_ops()  # before the first array operation starts JAX's backends
     apply_model_args(args)
 

@@ -43,6 +43,25 @@ def attach_from_list(text: str) -> str:
     return ",".join(values)
 
 
+BREAK_AWAY_VALUES = {"on": True, "off": False}
+
+
+def break_away_list(text: str) -> str:
+    """argparse type of ``--break-away``: comma-separated on / off (``ExecConfig.break_away``)."""
+    values = [v.strip().lower() for v in text.split(",") if v.strip()]
+    if not values or any(v not in BREAK_AWAY_VALUES for v in values) or len(set(values)) < len(values):
+        raise argparse.ArgumentTypeError(f"expected on, off or on,off; got {text!r}")
+    return ",".join(values)
+
+
+def executor_variants(args) -> list[tuple[str, str, bool]]:
+    """The executor settings ``--attach-from`` x ``--break-away`` ask for: (name, attach_from, break_away), the
+    name ``attach_<value>`` plus ``_nobreak`` where the attachment never breaks (the run folder's when there are
+    several)."""
+    return [(f"attach_{a}" + ("" if BREAK_AWAY_VALUES[b] else "_nobreak"), a, BREAK_AWAY_VALUES[b])
+            for a in args.attach_from.split(",") for b in args.break_away.split(",")]
+
+
 def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
     from envs.executor import ExecConfig
 
@@ -68,6 +87,11 @@ def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
                          "recorded before 2026-12-24); "
                          "benchmark.py takes a comma-separated list: the same trials executed under each, one run "
                          "folder per value under OUT_DIR/attach_<value>")
+    ap.add_argument("--break-away", default="on", type=break_away_list,
+                    help="executor: on (the default): the grasp slips when its force passes the gripper's break "
+                         "force; off: it never does, as in the environments the paper built on "
+                         "(ExecConfig.break_away); benchmark.py takes on,off: the same trials executed both ways, "
+                         "the second in OUT_DIR/attach_<value>_nobreak")
     ap.add_argument("--conv-impl", default=None, choices=("xla", "matmul"),
                     help="learned policies: how the fine model's U-Net computes its convolutions (FineConfig."
                          "conv_impl; default the release's, xla). matmul: the same function, 1.7x faster sampling "
@@ -140,7 +164,7 @@ def exec_config(args):
     """The executor settings the command line asks for (``--attach-from``)."""
     from envs.executor import ExecConfig
 
-    return ExecConfig(attach_from=args.attach_from)
+    return ExecConfig(attach_from=args.attach_from, break_away=BREAK_AWAY_VALUES[args.break_away])
 
 
 def execute_all(groups: dict, args) -> dict:
@@ -182,12 +206,13 @@ def main(argv=None) -> dict:
             raise SystemExit(f"policy {args.policy} supports only {', '.join(supported)}; got {args.tasks}")
     t0 = time.time()
     trials, t_collect = collect_all([args.policy], protocols, args)
-    attach_froms = args.attach_from.split(",")  # normalised by attach_from_list
+    variants = executor_variants(args)
     outs = []
-    for attach_from in attach_froms:  # the same trials executed under each executor setting
-        run_args = argparse.Namespace(**{**vars(args), "attach_from": attach_from})
-        if len(attach_froms) > 1 and args.out_dir:
-            run_args.out_dir = os.path.join(args.out_dir, f"attach_{attach_from}")
+    for name, attach_from, break_away in variants:  # the same trials executed under each executor setting
+        run_args = argparse.Namespace(**{**vars(args), "attach_from": attach_from,
+                                         "break_away": "on" if break_away else "off"})
+        if len(variants) > 1 and args.out_dir:
+            run_args.out_dir = os.path.join(args.out_dir, name)
         outs.append(report(run_args, argv, protocols, trials, t_collect, t0))
     return outs[0]
 

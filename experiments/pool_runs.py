@@ -41,7 +41,7 @@ def same_release(cfg: dict, first: dict) -> bool:
 
 
 # ExecConfig fields added after runs were first recorded, with the value those earlier runs used
-EXEC_ADDED_DEFAULTS = {"attach_from": "grasp_point"}
+EXEC_ADDED_DEFAULTS = {"attach_from": "grasp_point", "break_away": True}
 
 
 def matched_value(cfg: dict, key: str):

@@ -147,7 +147,7 @@ def view_summary(rows: list[dict], picks: dict[str, int] | None = None) -> dict:
 
 
 def main(argv=None) -> dict:
-    from benchmark import attach_from_list
+    from benchmark import attach_from_list, break_away_list, executor_variants
 
     from envs.executor import ExecConfig
 
@@ -167,6 +167,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--attach-from", default=ExecConfig.attach_from, type=attach_from_list,
                     help="executor attach reference(s), comma-separated (ExecConfig.attach_from); the first fills "
                          "the record's outcome fields, each other one a sub-record per sample named after it")
+    ap.add_argument("--break-away", default="on", type=break_away_list,
+                    help="on, off or on,off (ExecConfig.break_away): with off the grasp never slips; each "
+                         "attach reference x each value is one executor setting, named <attach>[_nobreak]")
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
 
@@ -183,6 +186,8 @@ def main(argv=None) -> dict:
     changes = {k: v for k, v in (("normal_sign", args.normal_sign), ("normal_soften", args.normal_soften),
                                  ("collision_margin_m", args.collision_margin_m)) if v is not None}
     base_config = release_config_with(args, changes)
+    settings = {name.removeprefix("attach_"): ExecConfig(attach_from=a, break_away=b)
+                for name, a, b in executor_variants(args)}
     specs = parse_tasks(args.tasks)
     views = parse_views(args.views)
     root = jax.random.PRNGKey(args.seed)
@@ -200,9 +205,8 @@ def main(argv=None) -> dict:
             env_aff = to_env_affordance(aff, top_k=n)  # all N ranked samples from the view's contact
             traj = np.asarray(env_aff.trajectory)  # (N, H, 3)
             normal = -np.asarray(env_aff.approach[0])
-            modes = args.attach_from.split(",")
-            runs = {m: execute_cpu(inst, env_aff, np.asarray(obs.cam_from_world), ExecConfig(attach_from=m))
-                    for m in modes}
+            runs = {m: execute_cpu(inst, env_aff, np.asarray(obs.cam_from_world), cfg) for m, cfg in settings.items()}
+            modes = list(settings)
             outcome = {k: np.asarray(getattr(runs[modes[0]], k)) for k in ROLLOUT_FIELDS}
             also = {m: {k: np.asarray(getattr(runs[m], k)) for k in ROLLOUT_FIELDS} for m in modes[1:]}
             gt = np.asarray(oracle_affordance(inst, obs.cam_from_world, H=traj.shape[1]).trajectory[0])
@@ -228,7 +232,7 @@ def main(argv=None) -> dict:
                       **{f"{m}_pool{k}_success": sum(v[f"{m}_pool{k}_success"] for v in vs)
                          for m in OTHER_RANKINGS for k in RANKING_POOLS},
                       "samples": sum(v["n"] for v in vs), "sample_successes": sum(v["successes"] for v in vs),
-                      **{f"{m}_{k}": sum(v[f"{m}_{k}"] for v in vs) for m in args.attach_from.split(",")[1:]
+                      **{f"{m}_{k}": sum(v[f"{m}_{k}"] for v in vs) for m in list(settings)[1:]
                          for k in ("successes", "best_ranked_success", "attached")},
                       "wall_s": round(time.time() - t0)}
     if args.out:

@@ -157,6 +157,32 @@ def test_jaw_tips_attach_a_contact_on_a_flat_panel_that_the_grasp_point_cannot_r
         ExecConfig(attach_from="palm")
 
 
+def test_without_break_away_a_chord_drags_the_door_open():
+    """A straight line to the handle's end point (the chord of its arc) on T04: with the break-away (the default)
+    the grasp slips at the gripper's 70 N and the door stays short; without it (the paper's environments' attach)
+    nothing slips and the door is dragged past the threshold, at about twice that force."""
+    insts, idx, aff, cams = _oracle_batch(["T04"], 1, kind="line")
+    on = execute_cpu(insts[0], aff[:1], cams[0])
+    off = execute_cpu(insts[0], aff[:1], cams[0], ExecConfig(break_away=False))
+    assert on.slip[0] and not on.success[0] and abs(on.dof_final[0]) < 1.0
+    assert not off.slip[0] and off.success[0] and abs(off.dof_final[0]) >= 1.0
+    assert off.max_force[0] > 100.0 > 70.0 >= on.max_force[0] - 5.0
+
+
+@pytest.mark.slow
+def test_mjx_without_break_away_like_cpu():
+    """The chord of T04 under MJX with and without the break-away: the same outcomes as plain MuJoCo."""
+    insts, idx, aff, cams = _oracle_batch(["T04"], 1, kind="line")
+    batch = make_template_batch(insts)
+    for on in (True, False):
+        cfg = ExecConfig(break_away=on)
+        r = execute_mjx(batch, idx, aff, cams, cfg).to_numpy()
+        c = [execute_cpu(insts[0], aff[j:j + 1], cams[j], cfg) for j in range(len(idx))]
+        np.testing.assert_array_equal(r.slip, [x.slip[0] for x in c])
+        np.testing.assert_array_equal(r.success, [x.success[0] for x in c])
+        assert r.slip.all() == on and r.success.all() != on
+
+
 @pytest.mark.slow
 def test_mjx_attaches_from_the_jaw_tips_like_cpu():
     inst, cam, aff = _panel_contact()

@@ -107,3 +107,26 @@ def test_benchmark_executes_the_same_trials_under_each_attach_from(tmp_path):
     assert keys[0] == keys[1] and len(keys[0]) == 1
     with pytest.raises(SystemExit):
         benchmark.main(["--policy", "oracle", "--attach-from", "palm", "--out-dir", ""])
+
+
+def test_benchmark_break_away_on_off_executes_the_same_trials_both_ways(tmp_path):
+    """--break-away on,off: the second setting's run folder is attach_<value>_nobreak; a chord on a hinge
+    (policy line) slips with the break-away and not without it; older runs pool as break_away on."""
+    import benchmark
+    import pool_runs
+
+    benchmark.main(["--policy", "line", "--protocol", "extended", "--tasks", "T04", "--instances", "1",
+                    "--views-per-task", "1", "--trajectories", "1", "--seed", "3", "--backend", "cpu",
+                    "--no-render", "--break-away", "on,off", "--out-dir", str(tmp_path)])
+    runs = {v: pool_runs.load_metrics(str(next((tmp_path / v).iterdir())))
+            for v in ("attach_jaw_tips", "attach_jaw_tips_nobreak")}
+    on, off = (runs[v]["trials"]["extended"] for v in runs)
+    assert [r["key"] for r in on] == [r["key"] for r in off]
+    assert runs["attach_jaw_tips_nobreak"]["config"]["exec"]["break_away"] is False
+    assert on[0]["slip"] and not off[0]["slip"] and off[0]["max_force"] > on[0]["max_force"]
+    old = runs["attach_jaw_tips"]
+    del old["config"]["exec"]["break_away"]  # as every run recorded before the field existed
+    with pytest.raises(ValueError, match="'exec'"):
+        pool_runs.pool([old, runs["attach_jaw_tips_nobreak"]], "extended")
+    with pytest.raises(SystemExit):
+        benchmark.main(["--policy", "oracle", "--break-away", "sometimes", "--out-dir", ""])

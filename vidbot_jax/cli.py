@@ -144,13 +144,17 @@ def eval_(
     attach_from: str | None = typer.Option(None, help="What the grasp's attach tolerance is measured from: "
                                            "jaw_tips (the default), or grasp_point (runs recorded before "
                                            "2026-12-24)."),
+    break_away: bool = typer.Option(True, "--break-away/--no-break-away",
+                                    help="The grasp slips when its force passes the gripper's break force (the "
+                                         "default); --no-break-away: it never does, as in the paper's environments."),
 ) -> None:
     """Evaluate a policy on the MJX benchmark (success, collision and slip rates per task)."""
     from envs.commands import eval_command
 
     try:
         eval_command(policy=policy, tasks=tasks, trials=trials, views=views, seed=seed, out_dir=out_dir,
-                     gripper=gripper, backend=backend, video=video, attach_from=attach_from)
+                     gripper=gripper, backend=backend, video=video, attach_from=attach_from,
+                     break_away=break_away)
     except ValueError as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e
