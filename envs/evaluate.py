@@ -1,7 +1,8 @@
 """The paper's evaluation protocol (§4.1): tasks x 3 views x 5 trials, success / collision / slip rates.
 
 ``evaluate`` renders each task's evaluation views, asks the policy for one affordance per (view, trial) with its
-own PRNG key (root key from ``seed``, folded with the task, view and trial indices), executes all rollouts of a
+own PRNG key (root key from ``seed``, folded with the task's place among all 13 (T01 = 0, whichever tasks run),
+the view and the trial), executes all rollouts of a
 template in one batched MJX call (or on plain MuJoCo) and aggregates. Every seed and key is recorded.
 """
 
@@ -29,7 +30,7 @@ from envs.executor import (
 )
 from envs.instance import build_task
 from envs.policies import get_policy
-from envs.tasks import parse_tasks
+from envs.tasks import TASK_IDS, parse_tasks
 from vidbot_jax.determinism import xla_flags_config
 
 BACKENDS = ("mjx", "cpu", "mujoco")  # "mujoco" = "cpu": plain C MuJoCo
@@ -88,7 +89,10 @@ def collect_trials(policy: str, tasks: str = "all", trials: int = 5, views="0,1,
     from tqdm.auto import tqdm
 
     bar = tqdm(total=len(specs) * len(vlist), desc=f"observe + {policy}", unit="view", mininterval=2.0)
-    for ti, spec in enumerate(specs):
+    for spec in specs:
+        # the task's place among all 13, not in this run's list, so that a run of some tasks draws the same
+        # keys as the full table (runs of a task subset recorded before 2026-12-24 drew by their list position)
+        ti = TASK_IDS.index(spec.task_id)
         inst = build_task(spec.task_id, seed, gripper)
         for v in vlist:
             bar.update(1)

@@ -5,7 +5,7 @@ import os
 
 import pytest
 
-from envs.evaluate import evaluate, parse_views
+from envs.evaluate import collect_trials, evaluate, parse_views
 
 
 def test_cpu_protocol_subset(tmp_path):
@@ -23,6 +23,16 @@ def test_cpu_protocol_subset(tmp_path):
     assert len(vids) == 2 and all(os.path.getsize(p) > 1000 for p in vids)
     still = evaluate("still", tasks="T04,T11", trials=1, views="0", backend="mujoco", out_dir=None)
     assert still["mean_success"] == 0.0
+
+
+def test_a_task_draws_the_same_keys_whichever_tasks_run():
+    """Trial keys fold in the task's place among all 13, so `--tasks T04` repeats the full table's T04 trials."""
+    def keys(tasks):
+        return {(t.task_id, t.view, t.trial): t.key for t in collect_trials("still", tasks, trials=2, views="0,1",
+                                                                             render=False)}
+    alone, with_others = keys("T04"), keys("T02,T04")
+    assert len(alone) == 4 and all(alone[k] == with_others[k] for k in alone)
+    assert keys("T01")[("T01", 0, 0)] != alone[("T04", 0, 0)]
 
 
 def test_errors():
