@@ -83,6 +83,9 @@ def main(argv=None) -> dict:
     add_weight_scale_args(ap)
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
+    from vidbot_jax.determinism import use_deterministic_gpu_ops
+
+    use_deterministic_gpu_ops()  # before the first array operation starts JAX's backends
 
     import jax
 

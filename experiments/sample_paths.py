@@ -172,6 +172,9 @@ def main(argv=None) -> dict:
                          "attach reference x each value is one executor setting, named <attach>[_nobreak]")
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
+    from vidbot_jax.determinism import use_deterministic_gpu_ops
+
+    use_deterministic_gpu_ops()  # before the first array operation starts JAX's backends
 
     import jax
 
