@@ -161,7 +161,7 @@ def sweep_devices(args) -> list:
 
 
 def exec_config(args):
-    """The executor settings the command line asks for (``--attach-from``)."""
+    """The executor settings the command line asks for (one ``--attach-from`` and one ``--break-away`` value)."""
     from envs.executor import ExecConfig
 
     return ExecConfig(attach_from=args.attach_from, break_away=BREAK_AWAY_VALUES[args.break_away])
