@@ -101,8 +101,7 @@ def eval_command(policy: str, tasks: str = "all", trials: int = 5, views: str = 
     get_policy(policy)
     parse_tasks(tasks)
     get_gripper(gripper)
-    cfg = ExecConfig(break_away=break_away) if attach_from is None else ExecConfig(attach_from=attach_from,
-                                                                                   break_away=break_away)
+    cfg = ExecConfig(break_away=break_away, **({} if attach_from is None else {"attach_from": attach_from}))
     if backend == "mjx":
         enable_compilation_cache()
     metrics = evaluate(policy, tasks=tasks, trials=trials, views=views, seed=seed, gripper=gripper,

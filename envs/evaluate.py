@@ -73,6 +73,12 @@ def blank_observation(instance, view: int):
                        task_id=instance.spec.task_id, instruction=instance.spec.instruction, view=view)
 
 
+def paper_view_key(root, task_id: str, view: int):
+    """The paper protocol's key of a view (its trial k draws with ``fold_in(key, k)``): the task's place among all
+    13 (T01 = 0), whichever tasks run, folded into ``root``, then the view."""
+    return jax.random.fold_in(jax.random.fold_in(root, TASK_IDS.index(task_id)), view)
+
+
 def collect_trials(policy: str, tasks: str = "all", trials: int = 5, views="0,1,2", seed: int = 0,
                    gripper: str = "franka", render: bool = True) -> list[Trial]:
     """Renders the observations and queries the policy (first = best-ranked affordance of each call).
@@ -90,14 +96,13 @@ def collect_trials(policy: str, tasks: str = "all", trials: int = 5, views="0,1,
 
     bar = tqdm(total=len(specs) * len(vlist), desc=f"observe + {policy}", unit="view", mininterval=2.0)
     for spec in specs:
-        # the task's place among all 13, not in this run's list, so that a run of some tasks draws the same
-        # keys as the full table (runs of a task subset recorded before 2026-12-24 drew by their list position)
-        ti = TASK_IDS.index(spec.task_id)
         inst = build_task(spec.task_id, seed, gripper)
         for v in vlist:
             bar.update(1)
             obs = observe(inst, v) if render else blank_observation(inst, v)
-            view_key = jax.random.fold_in(jax.random.fold_in(root, ti), v)
+            # not the task's place in this run's list: a run of some tasks draws the full table's keys (runs of a
+            # task subset recorded before 2026-12-24 drew by their list position)
+            view_key = paper_view_key(root, spec.task_id, v)
             if getattr(pol, "batched_trials", False):
                 # one call answers all trials of the view; trial k draws with fold_in(view_key, k) inside
                 affs = validate_affordance(pol(obs, inst, view_key, trials=trials), obs.K, obs.shape)

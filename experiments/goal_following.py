@@ -33,7 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from sample_paths import add_weight_scale_args, release_config_with, table1_view_key  # noqa: E402
+from sample_paths import add_weight_scale_args, release_config_with  # noqa: E402
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -90,7 +90,7 @@ def main(argv=None) -> dict:
     import jax
 
     from envs.cameras import observe
-    from envs.evaluate import parse_views
+    from envs.evaluate import paper_view_key, parse_views
     from envs.instance import build_task
     from envs.learned import predict_observation
     from envs.policies import oracle_affordance
@@ -107,7 +107,7 @@ def main(argv=None) -> dict:
         inst = build_task(spec.task_id, args.seed, "franka")
         for v in views:
             obs = observe(inst, v)
-            key = table1_view_key(root, spec.task_id, v)
+            key = paper_view_key(root, spec.task_id, v)
             true = np.asarray(oracle_affordance(inst, obs.cam_from_world).trajectory[0])
             chord = true[-1] - true[0]
             row = {"task": spec.task_id, "view": v, "true_len_cm": round(float(np.linalg.norm(chord)) * 100, 1)}

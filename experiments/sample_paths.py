@@ -72,16 +72,6 @@ def release_config_with(args, cost_options: dict | None = None):
         cfg.sampler, cost_options=dataclasses.replace(cfg.sampler.cost_options, **changes)))
 
 
-def table1_view_key(root, task_id: str, view: int):
-    """Table 1's key of a view's first trial: the task's index among all 13 folded into ``root``, then the view."""
-    import jax
-
-    from envs.tasks import parse_tasks
-
-    ti = [s.task_id for s in parse_tasks("all")].index(task_id)
-    return jax.random.fold_in(jax.random.fold_in(root, ti), view)
-
-
 def sample_geometry(traj: np.ndarray, true_traj: np.ndarray, normal: np.ndarray) -> dict:
     """(H, 3) sampled and (H, 3) true trajectories and the (3,) contact normal (same frame, metres) -> the
     sample's displacement errors."""
@@ -179,7 +169,7 @@ def main(argv=None) -> dict:
     import jax
 
     from envs.cameras import observe
-    from envs.evaluate import parse_views
+    from envs.evaluate import paper_view_key, parse_views
     from envs.executor import execute_cpu
     from envs.instance import build_task
     from envs.learned import predict_observation, to_env_affordance
@@ -201,7 +191,7 @@ def main(argv=None) -> dict:
         inst = build_task(spec.task_id, args.seed, "franka")
         for v in views:
             obs = observe(inst, v)
-            view_key = table1_view_key(root, spec.task_id, v)
+            view_key = paper_view_key(root, spec.task_id, v)
             aff = predict_observation(obs, view_key, trials=1, checkpoint=args.checkpoint,
                                       ablation=args.ablation, base_config=base_config)
             n = int(np.shape(aff.trajectories)[1])

@@ -5,7 +5,7 @@ import os
 
 import pytest
 
-from envs.evaluate import collect_trials, evaluate, parse_views
+from envs.evaluate import collect_trials, evaluate, paper_view_key, parse_views
 
 
 def test_cpu_protocol_subset(tmp_path):
@@ -33,6 +33,15 @@ def test_a_task_draws_the_same_keys_whichever_tasks_run():
     alone, with_others = keys("T04"), keys("T02,T04")
     assert len(alone) == 4 and all(alone[k] == with_others[k] for k in alone)
     assert keys("T01")[("T01", 0, 0)] != alone[("T04", 0, 0)]
+
+
+def test_paper_view_key_folds_the_task_index_then_the_view():
+    import jax
+    import numpy as np
+
+    root = jax.random.PRNGKey(0)
+    want = jax.random.fold_in(jax.random.fold_in(root, 1), 2)  # T02 is the second of the 13 tasks
+    assert np.array_equal(np.asarray(paper_view_key(root, "T02", 2)), np.asarray(want))
 
 
 def test_errors():

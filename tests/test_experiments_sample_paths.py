@@ -90,15 +90,6 @@ def test_other_rankings_picks_and_the_recorded_displacement():
     assert d[0] == [0, 0, 0] and d[-1] == [400, 0, 0] and len(d) == 21  # every 4th of 81, and the last
 
 
-def test_table1_view_key_folds_the_task_index_then_the_view():
-    import jax
-    from sample_paths import table1_view_key
-
-    root = jax.random.PRNGKey(0)
-    want = jax.random.fold_in(jax.random.fold_in(root, 1), 2)  # T02 is the second of the 13 tasks
-    assert np.array_equal(np.asarray(table1_view_key(root, "T02", 2)), np.asarray(want))
-
-
 def test_release_config_with_replaces_only_what_is_given():
     import argparse
 
