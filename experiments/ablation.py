@@ -7,7 +7,9 @@ normal guidance, V4 no collision guidance, V5 random instead of cost ranking. Th
 over the six tasks (full 85.6, V1 57.8, V2 73.3, V3 76.7, V4 77.8, V5 74.5).
 
 All policies' trials execute together (one MJX program per template). Writes
-``<out-dir>/<timestamp>/{config.json, metrics.json, table.md, success.png}`` and prints a JSON summary.
+``<out-dir>/<timestamp>/{config.json, metrics.json, table.md, success.png}`` and prints a JSON summary. As in
+``benchmark.py``, ``--attach-from`` and ``--break-away`` take comma-separated lists: the trials are collected once
+and executed under each setting, one run folder per setting under ``<out-dir>/attach_<value>[_nobreak]``.
 
     python experiments/ablation.py                                           # GPU, MJX, both protocols
     python experiments/ablation.py --policies oracle,line,still --backend cpu --no-render \\
@@ -33,6 +35,7 @@ from benchmark import (  # noqa: E402
     collect_all,
     exec_config,
     execute_all,
+    executor_variants,
     protocol_config,
 )
 
@@ -46,11 +49,32 @@ def main(argv=None) -> dict:
     add_common_args(ap, ",".join(ABLATION_TASKS))
     ap.add_argument("--out-dir", default="results/ablation", help="'' to write nothing")
     args = ap.parse_args(argv)
-    if "," in args.attach_from or "," in args.break_away:
-        raise SystemExit("ablation.py takes one --attach-from and one --break-away value (benchmark.py takes lists)")
     determinism.use_deterministic_gpu_ops()  # before the first array operation starts JAX's backends
     apply_model_args(args)
 
+    from envs.protocol import parse_protocols
+
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    if not policies:
+        raise SystemExit("--policies is empty")
+    protocols = parse_protocols(args.protocol)
+    t0 = time.time()
+    trials, t_collect = collect_all(policies, protocols, args)
+    variants = executor_variants(args)
+    outs = []
+    for name, attach_from, break_away in variants:  # the same trials executed under each executor setting
+        run_args = argparse.Namespace(**{**vars(args), "attach_from": attach_from,
+                                         "break_away": "on" if break_away else "off"})
+        if len(variants) > 1 and args.out_dir:
+            run_args.out_dir = os.path.join(args.out_dir, name)
+        outs.append(report(run_args, argv, policies, protocols, trials, t_collect, t0))
+    return outs[0]
+
+
+def report(args, argv, policies: list[str], protocols: list[str], trials: dict, t_collect: dict,
+           t0: float) -> dict:
+    """Executes the collected ``trials`` under ``args``'s executor settings, writes the run (``args.out_dir``)
+    and prints and returns its summary."""
     from envs.protocol import (
         ABLATION_NAMES,
         PAPER_TABLE2,
@@ -59,19 +83,12 @@ def main(argv=None) -> dict:
         git_state,
         markdown_table,
         new_run_dir,
-        parse_protocols,
         results_digest,
         summarize_with_intervals,
         trial_records,
     )
     from envs.tasks import parse_tasks
 
-    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
-    if not policies:
-        raise SystemExit("--policies is empty")
-    protocols = parse_protocols(args.protocol)
-    t0 = time.time()
-    trials, t_collect = collect_all(policies, protocols, args)
     t1 = time.time()
     results = execute_all(trials, args)
     t_exec = time.time() - t1

@@ -85,13 +85,13 @@ def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
                     help="executor: what the grasp's attach tolerance is measured from (ExecConfig.attach_from; "
                          "jaw_tips (default): the jaws' tips, which touch a flat part first; grasp_point: every run "
                          "recorded before 2026-12-24); "
-                         "benchmark.py takes a comma-separated list: the same trials executed under each, one run "
-                         "folder per value under OUT_DIR/attach_<value>")
+                         "benchmark.py and ablation.py take a comma-separated list: the same trials executed under "
+                         "each, one run folder per value under OUT_DIR/attach_<value>")
     ap.add_argument("--break-away", default="on", type=break_away_list,
                     help="executor: on (the default): the grasp slips when its force passes the gripper's break "
                          "force; off: it never does, as in the environments the paper built on "
-                         "(ExecConfig.break_away); benchmark.py takes on,off: the same trials executed both ways, "
-                         "the second in OUT_DIR/attach_<value>_nobreak")
+                         "(ExecConfig.break_away); benchmark.py and ablation.py take on,off: the same trials executed "
+                         "both ways, the second in OUT_DIR/attach_<value>_nobreak")
     ap.add_argument("--conv-impl", default=None, choices=("xla", "matmul"),
                     help="learned policies: how the fine model's U-Net computes its convolutions (FineConfig."
                          "conv_impl; default the release's, xla). matmul: the same function, 1.7x faster sampling "

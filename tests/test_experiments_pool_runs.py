@@ -130,3 +130,24 @@ def test_benchmark_break_away_on_off_executes_the_same_trials_both_ways(tmp_path
         pool_runs.pool([old, runs["attach_jaw_tips_nobreak"]], "extended")
     with pytest.raises(SystemExit):
         benchmark.main(["--policy", "oracle", "--break-away", "sometimes", "--out-dir", ""])
+
+
+def test_ablation_break_away_on_off_executes_the_same_trials_both_ways(tmp_path):
+    """ablation.py --break-away on,off (as benchmark.py): one collection, one run folder per setting, and the
+    pool of the held runs refuses a run with the break-away."""
+    import ablation
+    import pool_ablation
+
+    out = ablation.main(["--policies", "line,still", "--protocol", "extended", "--tasks", "T04", "--instances", "1",
+                         "--views-per-task", "1", "--trajectories", "1", "--seed", "3", "--backend", "cpu",
+                         "--no-render", "--break-away", "on,off", "--out-dir", str(tmp_path)])
+    assert out["config"]["exec"]["break_away"] is True
+    runs = {v: pool_ablation.load_metrics(str(next((tmp_path / v).iterdir())))
+            for v in ("attach_jaw_tips", "attach_jaw_tips_nobreak")}
+    on, off = (runs[v]["trials"]["extended"]["line"] for v in runs)
+    assert [r["key"] for r in on] == [r["key"] for r in off]
+    assert runs["attach_jaw_tips_nobreak"]["config"]["exec"]["break_away"] is False
+    assert on[0]["slip"] and not on[0]["success"] and off[0]["success"] and not off[0]["slip"]
+    assert runs["attach_jaw_tips_nobreak"]["protocols"]["extended"]["still"]["mean_success"] == 0.0
+    with pytest.raises(ValueError, match="'exec'"):
+        pool_ablation.pool_policies(list(runs.values()), "extended", list(runs))
