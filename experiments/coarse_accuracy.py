@@ -44,6 +44,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from pool_runs import write_json  # noqa: E402
+
 CM_PER_M = 100.0
 KEYS_PER_TASK = 100  # view keys fold_in(root, task index * KEYS_PER_TASK + view key index)
 
@@ -247,7 +249,7 @@ def main(argv=None) -> dict:
     res = {"what": "coarse-stage errors on the benchmark scenes (cm, camera frame; medians over draws)",
            "config": vars(args), "per_task": per_task, "overall": summarise(rows), "rows": rows}
     if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1))
+        write_json(args.out, res)
     print(json.dumps(res, indent=1))
     return res
 

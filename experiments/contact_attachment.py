@@ -32,6 +32,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from pool_runs import write_json  # noqa: E402
+
 VARIANTS = ("median", "front", "true_depth")
 CM_PER_M = 100.0
 
@@ -123,7 +125,7 @@ def main(argv=None) -> dict:
                    "read-out (CPU MuJoCo)", "config": vars(args), "per_task": per_task,
            "overall": summarise(rows), "rows": rows}
     if args.out:
-        Path(args.out).write_text(json.dumps(out, indent=1))
+        write_json(args.out, out)
     print(json.dumps({k: out[k] for k in ("config", "per_task", "overall")}, indent=1))
     return out
 

@@ -35,6 +35,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from pool_runs import write_json  # noqa: E402
+
 VARIANTS = ("model", "gt_contact", "gt_trajectory", "oracle", "true_depth_contact")
 
 
@@ -141,7 +143,7 @@ def main(argv=None) -> dict:
                "config": vars(args), "per_task": {tk: summary([r for r in rows if r["task"] == tk]) for tk in tasks},
                "overall": summary(rows), "rows": rows}
         if args.out:  # rewritten after every task, so that a run cut short keeps what it measured
-            Path(args.out).write_text(json.dumps(res, indent=1))
+            write_json(args.out, res)
         return res
 
     # the tasks one after the other (the model's CPU predict takes minutes per view)

@@ -33,6 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from pool_runs import write_json  # noqa: E402
 from sample_paths import add_weight_scale_args, release_config_with  # noqa: E402
 
 
@@ -127,7 +128,7 @@ def main(argv=None) -> dict:
             res["views"].append(row)
             print(json.dumps(row), flush=True)
             if args.out:
-                Path(args.out).write_text(json.dumps(res, indent=1))
+                write_json(args.out, res)
     summary = {}
     for name in ("predicted_goal", "true_goal"):
         rows = [r[name] for r in res["views"] if name in r]
@@ -136,7 +137,7 @@ def main(argv=None) -> dict:
                              for k in rows[0] if any(r[k] is not None for r in rows)}
     res["summary"] = {"views": len(res["views"]), **summary, "wall_s": round(time.time() - t0)}
     if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1))
+        write_json(args.out, res)
     print(json.dumps(res["summary"]))
     return res
 

@@ -30,6 +30,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from pool_runs import write_json  # noqa: E402
+
 CM_PER_M = 100.0
 VARIANTS = ("train_like", "clean_depth", "clean_mask", "clean_depth_and_mask", "test_like")
 # (rgb, depth, mask) of each variant: "cv2" / "clean" rgb; "hand" / "clean" depth; "holed" / "clean" mask
@@ -115,7 +117,7 @@ def main(argv=None) -> dict:
     res = {"what": "coarse contact on demo frames built training-like ... test-like (cm; medians over draws)",
            "config": vars(args), "recipes": RECIPES, "summary": summary, "rows": rows}
     if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1))
+        write_json(args.out, res)
     print(json.dumps(res, indent=1))
     return res
 

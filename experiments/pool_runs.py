@@ -81,6 +81,14 @@ def load_metrics(path: str) -> dict:
     return m
 
 
+def write_json(path: str, obj) -> None:
+    """Writes ``obj`` as indented JSON to ``path``, gzip-compressed where the name ends in ``.gz`` (as the
+    records under ``experiments/runs`` are; ``load_metrics`` and ``plot_sample_paths.py`` read them so)."""
+    text = json.dumps(obj, indent=1)
+    with (gzip.open(path, "wt") if str(path).endswith(".gz") else open(path, "w")) as f:
+        f.write(text)
+
+
 def trial_identity(record: dict, protocol: str) -> tuple:
     """What makes a trial itself: task, scene and view (``record_view``), and trial (paper) or rank (extended)."""
     from envs.protocol import record_view

@@ -26,6 +26,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from pool_runs import write_json  # noqa: E402
+
 RULES = {"cost": ("cost", 0), "consensus": ("consensus", 0), "consensus_pool20": ("consensus", 20),
          "kinematic": ("kinematic", 0), "kinematic_pool10": ("kinematic", 10), "kinematic_pool20": ("kinematic", 20)}
 MODES = ("grasp_point", "jaw_tips")
@@ -98,7 +100,7 @@ def main(argv=None) -> dict:
     text = json.dumps({k: v for k, v in res.items() if k != "views"}, indent=1)
     print(text)
     if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1))
+        write_json(args.out, res)
     return res
 
 

@@ -41,6 +41,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from pool_runs import write_json  # noqa: E402
+
 ARTICULATED = "T01,T02,T03,T04,T05,T06,T07,T08,T09"
 ROLLOUT_FIELDS = ("success", "slip", "collision", "attached", "dof_final", "max_force")
 
@@ -218,7 +220,7 @@ def main(argv=None) -> dict:
             print(json.dumps({"task": spec.task_id, "view": v, **summ, "elapsed_s": round(time.time() - t0)}),
                   flush=True)
             if args.out:
-                Path(args.out).write_text(json.dumps(res, indent=1))
+                write_json(args.out, res)
     vs = res["views"]
     res["overall"] = {"views": len(vs), "best_ranked_success": sum(v["best_ranked_success"] for v in vs),
                       "views_with_a_success": sum(v["successes"] > 0 for v in vs),
@@ -229,7 +231,7 @@ def main(argv=None) -> dict:
                          for k in ("successes", "best_ranked_success", "attached")},
                       "wall_s": round(time.time() - t0)}
     if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1))
+        write_json(args.out, res)
     print(json.dumps(res["overall"]))
     return res
 

@@ -151,3 +151,18 @@ def test_ablation_break_away_on_off_executes_the_same_trials_both_ways(tmp_path)
     assert runs["attach_jaw_tips_nobreak"]["protocols"]["extended"]["still"]["mean_success"] == 0.0
     with pytest.raises(ValueError, match="'exec'"):
         pool_ablation.pool_policies(list(runs.values()), "extended", list(runs))
+
+
+def test_write_json_gzips_by_suffix(tmp_path):
+    """--out x.json.gz (the records' name) is a gzip file; x.json stays plain. Both read back equal."""
+    import gzip
+
+    import pool_runs
+
+    obj = {"views": [{"task": "T01", "successes": 38}]}
+    pool_runs.write_json(str(tmp_path / "a.json.gz"), obj)
+    pool_runs.write_json(str(tmp_path / "b.json"), obj)
+    assert (tmp_path / "a.json.gz").read_bytes()[:2] == b"\x1f\x8b"
+    with gzip.open(tmp_path / "a.json.gz", "rt") as f:
+        assert json.load(f) == obj
+    assert json.loads((tmp_path / "b.json").read_text()) == obj
