@@ -35,8 +35,8 @@ from benchmark import (  # noqa: E402
     collect_all,
     exec_config,
     execute_all,
-    executor_variants,
     protocol_config,
+    variant_args,
 )
 
 from envs.protocol import ABLATION_POLICIES, ABLATION_TASKS  # noqa: E402
@@ -60,15 +60,8 @@ def main(argv=None) -> dict:
     protocols = parse_protocols(args.protocol)
     t0 = time.time()
     trials, t_collect = collect_all(policies, protocols, args)
-    variants = executor_variants(args)
-    outs = []
-    for name, attach_from, break_away in variants:  # the same trials executed under each executor setting
-        run_args = argparse.Namespace(**{**vars(args), "attach_from": attach_from,
-                                         "break_away": "on" if break_away else "off"})
-        if len(variants) > 1 and args.out_dir:
-            run_args.out_dir = os.path.join(args.out_dir, name)
-        outs.append(report(run_args, argv, policies, protocols, trials, t_collect, t0))
-    return outs[0]
+    # the same trials executed under each executor setting
+    return [report(a, argv, policies, protocols, trials, t_collect, t0) for a in variant_args(args)][0]
 
 
 def report(args, argv, policies: list[str], protocols: list[str], trials: dict, t_collect: dict,

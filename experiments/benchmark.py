@@ -62,6 +62,20 @@ def executor_variants(args) -> list[tuple[str, str, bool]]:
             for a in args.attach_from.split(",") for b in args.break_away.split(",")]
 
 
+def variant_args(args) -> list[argparse.Namespace]:
+    """One copy of ``args`` per executor setting of ``executor_variants``, each with one ``--attach-from`` and
+    one ``--break-away`` value and, when there are several, its own run folder ``OUT_DIR/<name>``."""
+    variants = executor_variants(args)
+    out = []
+    for name, attach_from, break_away in variants:
+        a = argparse.Namespace(**{**vars(args), "attach_from": attach_from,
+                                  "break_away": "on" if break_away else "off"})
+        if len(variants) > 1 and args.out_dir:
+            a.out_dir = os.path.join(args.out_dir, name)
+        out.append(a)
+    return out
+
+
 def add_common_args(ap: argparse.ArgumentParser, tasks_default: str) -> None:
     from envs.executor import ExecConfig
 
@@ -206,15 +220,8 @@ def main(argv=None) -> dict:
             raise SystemExit(f"policy {args.policy} supports only {', '.join(supported)}; got {args.tasks}")
     t0 = time.time()
     trials, t_collect = collect_all([args.policy], protocols, args)
-    variants = executor_variants(args)
-    outs = []
-    for name, attach_from, break_away in variants:  # the same trials executed under each executor setting
-        run_args = argparse.Namespace(**{**vars(args), "attach_from": attach_from,
-                                         "break_away": "on" if break_away else "off"})
-        if len(variants) > 1 and args.out_dir:
-            run_args.out_dir = os.path.join(args.out_dir, name)
-        outs.append(report(run_args, argv, protocols, trials, t_collect, t0))
-    return outs[0]
+    # the same trials executed under each executor setting
+    return [report(a, argv, protocols, trials, t_collect, t0) for a in variant_args(args)][0]
 
 
 def report(args, argv, protocols: list[str], trials: dict, t_collect: dict, t0: float) -> dict:
