@@ -111,7 +111,7 @@ def main() -> None:
     weights = guidance.ARTICULATE.weights
 
     def one(params, ctx, sc, c, g, key):
-        nz = diffusion.TrajectoryNormalizer.from_contact_goal(c, g)
+        nz = fine.trajectory_normalizer(cfg, c, g)
         if args.collision == "field":
             sc = sc.replace(collision_field=guidance.collision_field(sc.hand_points, sc.volume, nz.radius, 32))
         den = fine.make_denoise_fn(model, params, ctx, nz, num_steps=None if args.no_film_table else steps)

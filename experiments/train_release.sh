@@ -27,6 +27,9 @@
 #   INPAINT (cv2)   the hand-less observation frame: cv2 (cv2.inpaint) | clean (the hand-less render; README)
 #   MIN_HAND_FRACTION (0.5)   the quality filter's least share of frames with the hand found (1: every frame)
 #   X0_SKIP (1)   train the fine model with the preconditioned output (vidbot train fine --x0-skip; the release's)
+#   FINE_CUBE (empty: 0.65, the original's)   the fine model's trajectory cube half side in metres (vidbot train fine
+#       --cube-half-side; paths longer than it along their goal direction are clipped)
+#   FINE_GOAL_FRAME (empty: camera)   the fine model's goal condition frame, camera | cube (--goal-frame)
 #   VAL_FRACTION (0.05) VAL_EVERY (500)   hold out every 20th clip and score goal/contact/fine on them every 500
 #       steps; the release packs each run's best-scoring parameters (params_best/; 0: no hold-out, the last EMA).
 #       The sixth session's fine model, trained without it, had 0.9 cm x0 error on its own clips, 6.9 cm on new ones
@@ -60,6 +63,8 @@ DATA=${DATA:-$OUT_ROOT/dataset}
 MODELS=${MODELS:-goal contact fine}
 BASE_RELEASE=${BASE_RELEASE:-${INIT_FROM:-}}
 X0_SKIP=${X0_SKIP:-1}
+FINE_CUBE=${FINE_CUBE:-}
+FINE_GOAL_FRAME=${FINE_GOAL_FRAME:-}
 VAL_FRACTION=${VAL_FRACTION:-0.05}
 VAL_EVERY=${VAL_EVERY:-500}
 MIRROR=${MIRROR:-0.5}
@@ -79,7 +84,12 @@ export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$OUT_ROOT/jax_cach
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 hw_flag() { if [ -n "$1" ]; then echo "--resize-hw $1"; fi; }
 init_flag() { case $1 in goal|contact|fine) if [ -n "${INIT_FROM:-}" ]; then echo "--init-from $INIT_FROM"; fi ;; esac; }
-skip_flag() { if [ "$1" = "fine" ] && [ "$X0_SKIP" = "1" ]; then echo "--x0-skip"; fi; }
+skip_flag() {  # the fine model's own options
+  if [ "$1" != "fine" ]; then return; fi
+  if [ "$X0_SKIP" = "1" ]; then echo "--x0-skip"; fi
+  if [ -n "$FINE_CUBE" ]; then echo "--cube-half-side $FINE_CUBE"; fi
+  if [ -n "$FINE_GOAL_FRAME" ]; then echo "--goal-frame $FINE_GOAL_FRAME"; fi
+}
 val_flags() { case $1 in goal|contact|fine) echo "--val-fraction $VAL_FRACTION --val-every $VAL_EVERY --mirror $MIRROR" ;; esac; }
 wants() { case " $MODELS " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
 train() {  # model steps batch memory-fraction out-dir budget hw
@@ -175,4 +185,4 @@ release_args=()
 for m in $MODELS; do release_args+=("--$m" "$OUT_ROOT/$m"); done
 if [ -n "$BASE_RELEASE" ]; then release_args+=(--base-release "$BASE_RELEASE"); fi
 $PYTHON experiments/make_release.py "${release_args[@]}" --out "$OUT_ROOT/release" --dataset "$DATA" \
-  --note "experiments/train_release.sh CLIPS=$CLIPS FRAMES=$FRAMES SEED=$SEED INIT_FROM=${INIT_FROM:-} MODELS=$MODELS LABEL_TRAJECTORY=${LABEL_TRAJECTORY:-hand} MIN_HAND_FRACTION=${MIN_HAND_FRACTION:-0.5}"
+  --note "experiments/train_release.sh CLIPS=$CLIPS FRAMES=$FRAMES SEED=$SEED INIT_FROM=${INIT_FROM:-} MODELS=$MODELS FINE_CUBE=${FINE_CUBE:-} FINE_GOAL_FRAME=${FINE_GOAL_FRAME:-} LABEL_TRAJECTORY=${LABEL_TRAJECTORY:-hand} MIN_HAND_FRACTION=${MIN_HAND_FRACTION:-0.5}"

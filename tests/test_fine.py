@@ -160,3 +160,38 @@ def test_preconditioning_must_match_the_training_schedule():
 
     with pytest.raises(ValueError, match="skip_schedule_steps"):
         FineTask(model=dataclasses.replace(TINY, skip_schedule_steps=50), num_steps=100)
+
+
+def test_cube_goal_frame_is_the_camera_model_fed_the_goal_in_cube_coordinates(model_and_params):
+    # Same parameters (the token's input width does not change, so a camera-frame release can warm-start it).
+    model, params = model_and_params
+    cube = fine.FineModel(dataclasses.replace(TINY, goal_frame="cube", cube_half_side=0.9))
+    x = inputs(jax.random.key(7))
+    contact = x["contact"] + jnp.array([0.1, -0.2, 0.8])
+    goal = contact + jnp.array([[0.5, 0.1, 0.0], [0.0, -0.3, 0.3], [0.05, 0.0, -0.6]])
+    nz = jax.vmap(lambda c, g: fine.trajectory_normalizer(cube.config, c, g))(contact, goal)
+    goal_cube = (goal - contact) / nz.radius[:, None]
+
+    def enc(m, g):
+        return m.apply(params, x["tsdf_values"], x["tsdf_origin"], x["tsdf_voxel_size"], x["object_crop"],
+                       x["text_emb"], g, contact, method=fine.FineModel.encode)
+
+    np.testing.assert_allclose(enc(cube, goal).cond, enc(model, goal_cube).cond, rtol=1e-5, atol=1e-6)
+    assert float(jnp.abs(enc(cube, goal).cond - enc(model, goal).cond).max()) > 1e-3
+    # radius = half side x the largest component of the unit goal direction
+    np.testing.assert_allclose(nz.radius[0], 0.9 * 0.5 / np.hypot(0.5, 0.1), rtol=1e-6)
+
+
+def test_cube_half_side_bounds_the_path_length_the_network_can_represent():
+    # The dishwasher's 77 cm chord (T08/T09) is clipped at the original's 0.65 m, not at 0.9 m.
+    contact, goal = jnp.zeros(3), jnp.array([0.0, -0.77, 0.0])
+    for half_side, reach in ((0.65, 0.65), (0.9, 0.77)):
+        nz = fine.trajectory_normalizer(fine.FineConfig(cube_half_side=half_side), contact, goal)
+        end = nz.unnormalize(nz.normalize(goal))
+        np.testing.assert_allclose(float(jnp.linalg.norm(end - contact)), reach, rtol=1e-6)
+
+
+@pytest.mark.parametrize("field, value", [("goal_frame", "world"), ("cube_half_side", 0.0)])
+def test_bad_cube_options_raise_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=f"FineConfig.{field}"):
+        fine.FineConfig(**{field: value})

@@ -63,3 +63,26 @@ def test_cli_errors_exit_2(tmp_path):
     r = runner.invoke(app, ["train", "fine", "--out-dir", str(tmp_path / "x"), "--data", str(tmp_path / "none"),
                             "--mirror", "1.5"])
     assert r.exit_code == 2 and "mirror_probability must be in [0, 1]" in r.output
+
+
+def test_model_overrides_reach_the_run_config(dataset, tmp_path):
+    # `vidbot train fine --cube-half-side 0.9 --goal-frame cube`: the run (and so its release) records them
+    import dataclasses
+
+    over = {"cube_half_side": 0.9, "goal_frame": "cube"}
+    out = fine_cli.train_fine_main(out_dir=tmp_path / "run", data=str(dataset), steps=5, batch_size=2, small=True,
+                                   num_steps=10, text_encoder=random_text_encoder(), stop_after=0, progress=False,
+                                   model_overrides=over)
+    assert out["steps_done"] == 0
+    cfg, _ = fine_cli.load_trained_fine(tmp_path / "run")
+    assert cfg == dataclasses.replace(fine_cli.small_fine_config(), **over)
+
+
+def test_cli_rejects_bad_cube_options(tmp_path):
+    runner = CliRunner()
+    r = runner.invoke(app, ["train", "fine", "--out-dir", str(tmp_path / "x"), "--data", str(tmp_path / "none"),
+                            "--goal-frame", "world"])
+    assert r.exit_code == 2 and "FineConfig.goal_frame" in r.output
+    r = runner.invoke(app, ["train", "vrb", "--out-dir", str(tmp_path / "x"), "--data", str(tmp_path),
+                            "--cube-half-side", "0.9"])
+    assert r.exit_code == 2 and "apply to the fine model only" in r.output

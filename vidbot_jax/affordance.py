@@ -331,7 +331,7 @@ def _predict(params, obs, hand_points, key, weights, config: AffordanceConfig, g
     scfg = dataclasses.replace(config.sampler, horizon=config.fine.horizon)
 
     def one(ctx_i, scene_i, c, g, k_sample, k_rank):
-        nz = diffusion.TrajectoryNormalizer.from_contact_goal(c, g)
+        nz = fine.trajectory_normalizer(config.fine, c, g)
         if scfg.cost_options.collision == "field":
             # The trajectory stays in the cube contact +- radius, so displacements from the start do too.
             opts = scfg.cost_options

@@ -200,6 +200,10 @@ def train(
     x0_skip: bool = typer.Option(False, help="fine: precondition the output (x0 = c_skip x_k + c_out F) so that "
                                              "x0 follows x_k at low noise and guidance acts (FineConfig."
                                              "skip_schedule_steps)."),
+    cube_half_side: float = typer.Option(None, help="fine: half side of the trajectory cube in metres "
+                                                    "(FineConfig.cube_half_side; default 0.65, the original's)."),
+    goal_frame: str = typer.Option(None, help="fine: the goal condition's frame, camera | cube "
+                                              "(FineConfig.goal_frame; default camera)."),
     val_fraction: float = typer.Option(0.0, help="goal/contact/fine: hold out this share of the samples (every "
                                                  "m-th, m = 1/fraction) and score the EMA parameters on them; "
                                                  "params_best/ keeps the lowest validation loss."),
@@ -235,6 +239,10 @@ def train(
     try:
         if x0_skip and model != "fine":
             raise ValueError(f"--x0-skip applies to the fine model only; not to {model!r}")
+        fine_model = {k: v for k, v in (("cube_half_side", cube_half_side), ("goal_frame", goal_frame))
+                      if v is not None}
+        if fine_model and model != "fine":
+            raise ValueError(f"--cube-half-side / --goal-frame apply to the fine model only; not to {model!r}")
         if init_from is not None and model in BASELINE_TRAINERS:
             raise ValueError(f"--init-from applies to goal, contact and fine (a release of ours); not to {model!r}")
         if val_fraction and model in BASELINE_TRAINERS:
@@ -249,7 +257,8 @@ def train(
 
             if data is None:
                 raise ValueError("the fine model trains on a dataset folder: give --data")
-            summary = train_fine_main(**common, init_from=init_from, x0_skip=x0_skip, **ours)
+            summary = train_fine_main(**common, init_from=init_from, x0_skip=x0_skip, model_overrides=fine_model,
+                                      **ours)
         elif model in BASELINE_TRAINERS:
             import importlib
 

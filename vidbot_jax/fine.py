@@ -3,7 +3,8 @@
 Per observation (computed once, :meth:`FineModel.encode`):
 - a 3D U-Net over the 32^3 observation TSDF (``unknown_free=True``) -> a feature volume (R^3 x C_m);
 - a small ViT over the object crop (multi-scale CLS) -> object feature;
-- the conditioning tokens [text (384-d sentence embedding), object, PE(best goal), PE(best contact)] -> one
+- the conditioning tokens [text (384-d sentence embedding), object, PE(best goal) (camera frame or, with
+  ``goal_frame="cube"``, the trajectory cube), PE(best contact)] -> one
   transformer layer across these tokens + MLP -> the condition vector. (The original's text transformer
   attended across the batch; ours attends across one sample's conditions.)
 Per denoising step (:meth:`FineModel.denoise`): each noisy waypoint (normalised cube, DESIGN §2) is mapped back
@@ -32,6 +33,9 @@ from vidbot_jax.nn.unet3d import UNet3D
 from vidbot_jax.nn.vit import TransformerBlock, ViT
 
 Array = jax.Array
+
+
+GOAL_FRAMES = ("camera", "cube")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +77,21 @@ class FineConfig:
     # unguided denoising step undoes it.
     skip_schedule_steps: int = 0
     sigma_data: float = 0.5  # std of normalised trajectory coordinates assumed by the preconditioning
+    # Half side of the network's trajectory cube (``diffusion.TrajectoryNormalizer``), metres along the goal
+    # direction. 0.65 is the original's; a path that leaves the contact by more along its direction is clipped
+    # there, in training and in sampling alike (the dishwasher's 77 cm arc, T08/T09, ends at 0.65 / 0.77 of it).
+    cube_half_side: float = 0.65
+    # The frame of the goal condition. "camera": PE of the goal in the camera frame (metres), as the releases up to
+    # 2026-12-24 were trained. "cube": PE of the goal in the trajectory cube, (goal - contact) / radius, where the
+    # path's end should land: the original conditions on its scaled end point (its ``end_pos_scaled``). The
+    # contact token stays in the camera frame (where in the scene the path starts).
+    goal_frame: str = "camera"
+
+    def __post_init__(self):
+        if self.goal_frame not in GOAL_FRAMES:
+            raise ValueError(f"FineConfig.goal_frame must be one of {GOAL_FRAMES}, got {self.goal_frame!r}")
+        if not self.cube_half_side > 0:
+            raise ValueError(f"FineConfig.cube_half_side must be > 0 metres, got {self.cube_half_side!r}")
 
     @property
     def jnp_dtype(self):
@@ -96,6 +115,11 @@ def check_schedule(config: FineConfig, num_steps: int) -> None:
     if config.skip_schedule_steps not in (0, num_steps):
         raise ValueError(f"FineConfig.skip_schedule_steps ({config.skip_schedule_steps}) must be 0 or the "
                          f"diffusion schedule's num_steps ({num_steps})")
+
+
+def trajectory_normalizer(config: FineConfig, contact: Array, goal: Array) -> diffusion.TrajectoryNormalizer:
+    """The trajectory cube of one query (contact, goal: (3,), camera frame) at the model's ``cube_half_side``."""
+    return diffusion.TrajectoryNormalizer.from_contact_goal(contact, goal, config.cube_half_side)
 
 
 def positional_encoding(x: Array, num_frequencies: int) -> Array:
@@ -138,6 +162,9 @@ class FineModel(nn.Module):
 
     def _condition(self, obj_feat: Array, text_emb: Array, goal: Array, contact: Array) -> Array:
         c = self.config
+        if c.goal_frame == "cube":  # unclipped: a goal beyond the cube stays distinguishable
+            nz = jax.vmap(lambda ci, gi: trajectory_normalizer(c, ci, gi))(contact, goal)
+            goal = (goal - nz.centre) / nz.radius[:, None]
         tokens = jnp.stack([
             self.text_in(text_emb), obj_feat,
             self.goal_in(positional_encoding(goal, c.pe_frequencies)),

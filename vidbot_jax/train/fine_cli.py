@@ -126,17 +126,21 @@ def train_fine_main(
     val_fraction: float = 0.0,
     val_every: int = 500,
     mirror_probability: float = FineTask.mirror_probability,
+    model_overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Trains the fine model on the dataset folder ``data``; returns a summary (as the coarse runs).
     ``init_from``: a release folder whose fine-model parameters start a fresh run (warm start). ``x0_skip``:
     the preconditioned output (``FineConfig.skip_schedule_steps = num_steps``). ``val_fraction`` /
     ``val_every``: held-out clips scored every ``val_every`` steps, ``params_best/`` the best
     (``vidbot_jax.train.loop``). ``mirror_probability``: share of the training samples mirrored left-right
-    (``vidbot_jax.train.augment``)."""
+    (``vidbot_jax.train.augment``). ``model_overrides``: FineConfig fields set on top of the size's config
+    (e.g. ``{"cube_half_side": 0.9, "goal_frame": "cube"}``)."""
     model_cfg = (small_fine_config() if small else compact_fine_config() if size == "compact"
                  else fine.FineConfig())
     if x0_skip:
         model_cfg = dataclasses.replace(model_cfg, skip_schedule_steps=num_steps)
+    if model_overrides:
+        model_cfg = dataclasses.replace(model_cfg, **model_overrides)
     task = FineTask(model=model_cfg, num_steps=num_steps, mirror_probability=mirror_probability)
     ds = fine_samples_from_dataset(data, model_cfg, text_encoder)
     ds, val, split = split_samples(ds, val_fraction)

@@ -93,7 +93,7 @@ class FineTask:
             goal = goal + self.goal_noise_m * jax.random.normal(key_goal, goal.shape)
             no_goal = jax.random.bernoulli(key_gdrop, self.goal_dropout, (b,))
             goal = jnp.where(no_goal[:, None], batch.contact, goal)
-        nz = jax.vmap(diffusion.TrajectoryNormalizer.from_contact_goal)(batch.contact, goal)
+        nz = jax.vmap(lambda c, g: fine.trajectory_normalizer(self.model, c, g))(batch.contact, goal)
         x0 = jax.vmap(lambda n, t: n.normalize(t))(nz, batch.traj)
         if rng is None:
             k = (jnp.arange(b) * self.num_steps // max(b, 1)).astype(jnp.int32)
