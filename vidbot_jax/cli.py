@@ -203,7 +203,8 @@ def train(
     cube_half_side: float = typer.Option(None, help="fine: half side of the trajectory cube in metres "
                                                     "(FineConfig.cube_half_side; default 0.65, the original's)."),
     goal_frame: str = typer.Option(None, help="fine: the goal condition's frame, camera | cube "
-                                              "(FineConfig.goal_frame; default camera)."),
+                                              "(FineConfig.goal_frame; default camera). A warm start from a "
+                                              "release of the other frame has to relearn the goal input."),
     val_fraction: float = typer.Option(0.0, help="goal/contact/fine: hold out this share of the samples (every "
                                                  "m-th, m = 1/fraction) and score the EMA parameters on them; "
                                                  "params_best/ keeps the lowest validation loss."),

@@ -123,7 +123,7 @@ def trajectory_normalizer(config: FineConfig, contact: Array, goal: Array) -> di
 
 
 def positional_encoding(x: Array, num_frequencies: int) -> Array:
-    """NeRF-style encoding of points (..., 3) in metres -> (..., 3 + 6 F)."""
+    """NeRF-style encoding of points (..., 3) (metres, or trajectory-cube units) -> (..., 3 + 6 F)."""
     freqs = 2.0 ** jnp.arange(num_frequencies, dtype=jnp.float32)
     args = x[..., None, :] * freqs[:, None]  # (..., F, 3)
     enc = jnp.concatenate([jnp.sin(args), jnp.cos(args)], axis=-2).reshape(x.shape[:-1] + (-1,))
