@@ -44,6 +44,10 @@ class DemoConfig:
       approach_frames: frames before contact (the hand reaching the grasp point); 0 = the clip starts in
         contact, which is what the labels assume (``meta["contact_frame"]`` says where contact starts).
       dof_scale: the final DoF is ``q0 + (goal - q0) * U(dof_scale)`` (clipped to the joint range).
+      close_to_stop: a task whose goal is a joint limit (every closing task: the closed door or drawer) ends at
+        that limit, as a person pushes a part shut against its stop; False (the shipped model's data) draws it
+        from ``dof_scale`` as every other task, so a quarter of those demonstrations end short of the closed
+        threshold (for example a hinge door at 0.85 of its swing).
       lift_sway: lateral drift of lifted objects over the motion, metres.
       jitter: hand position jitter (std of a smooth signal), metres.
       wobble_deg: wrist orientation wobble, degrees.
@@ -56,6 +60,7 @@ class DemoConfig:
     width: int = 448
     approach_frames: int = 0
     dof_scale: tuple[float, float] = (0.85, 1.1)
+    close_to_stop: bool = False
     lift_sway: float = 0.06
     jitter: float = 0.003
     wobble_deg: float = 4.0
@@ -152,10 +157,12 @@ def _motion(inst, rng: np.random.Generator, cfg: DemoConfig) -> dict[str, Any]:
     n = T - A
     q0 = float(inst.q0)
     goal = float(spec.goal)
-    target = q0 + (goal - q0) * rng.uniform(*cfg.dof_scale)
+    target = q0 + (goal - q0) * rng.uniform(*cfg.dof_scale)  # drawn in either case: the rng stream stays the same
     if inst.scene.part is not None:
         lo, hi = inst.scene.part.range
         target = float(np.clip(target, lo, hi))
+        if cfg.close_to_stop and goal in (lo, hi):
+            target = goal
     t = np.linspace(0.0, 1.0, n)
     t0, t1 = rng.uniform(0.0, 0.12), 1.0 - rng.uniform(0.0, 0.15)
     gamma = rng.uniform(0.75, 1.35)

@@ -99,6 +99,8 @@ def main(argv=None) -> dict:
                          "eq. 1-2; `vidbot build-dataset --source demos`, clip seeds from --seed) instead of GT "
                          "depth and poses")
     ap.add_argument("--seed", type=int, default=0, help="--pipeline: the dataset's root seed")
+    ap.add_argument("--close-to-stop", action="store_true",
+                    help="closing demonstrations push the part shut against its stop (DemoConfig.close_to_stop)")
     ap.add_argument("--out", default="", help="also write the JSON here")
     args = ap.parse_args(argv)
 
@@ -113,8 +115,9 @@ def main(argv=None) -> dict:
     from vidbot_jax.extraction.labels import LabelConfig, extract_labels
 
     tasks = [get_task(t.strip()).task_id for t in args.tasks.split(",") if t.strip()]
-    cfg = DemoConfig(num_frames=args.frames, height=args.height, width=args.width)
-    options = {"num_frames": args.frames, "height": args.height, "width": args.width}
+    cfg = DemoConfig(num_frames=args.frames, height=args.height, width=args.width, close_to_stop=args.close_to_stop)
+    options = {"num_frames": args.frames, "height": args.height, "width": args.width,
+               "close_to_stop": args.close_to_stop}
     rollouts, skipped = [], []
     for task, seed in tqdm([(t, s) for t in tasks for s in range(args.seeds)], desc="label execution"):
         if args.pipeline:

@@ -25,6 +25,7 @@
 #       INIT_FROM) when the release is packed (e.g. MODELS="goal fine" INIT_FROM=assets/checkpoints to fine-tune
 #       on new labels the two models that depend on the trajectory labels)
 #   INPAINT (cv2)   the hand-less observation frame: cv2 (cv2.inpaint) | clean (the hand-less render; README)
+#   CLOSE_TO_STOP (0)   1: closing demonstrations push the part shut against its stop (build-dataset --close-to-stop)
 #   MIN_HAND_FRACTION (0.5)   the quality filter's least share of frames with the hand found (1: every frame)
 #   X0_SKIP (1)   train the fine model with the preconditioned output (vidbot train fine --x0-skip; the release's)
 #   FINE_CUBE (empty: 0.65, the original's)   the fine model's trajectory cube half side in metres (vidbot train fine
@@ -73,6 +74,8 @@ case " $MODELS " in *" goal "*" contact "*" fine "*) ;; *)
   if [ -z "$BASE_RELEASE" ]; then echo "MODELS=\"$MODELS\" needs BASE_RELEASE (or INIT_FROM) for the others"; exit 2; fi ;;
 esac
 SMALL_FLAG=""
+CLOSE_FLAG=""
+case ${CLOSE_TO_STOP:-0} in 0) ;; 1) CLOSE_FLAG="--close-to-stop" ;; *) echo "CLOSE_TO_STOP: 0 or 1"; exit 2 ;; esac
 if [ "${SMALL:-0}" = "1" ]; then SMALL_FLAG="--small"; fi
 PYTHON=${PYTHON:-python}
 VIDBOT="$PYTHON -m vidbot_jax.cli"
@@ -127,6 +130,7 @@ t0=$(date +%s)
 $VIDBOT build-dataset --out-dir "$DATA" --num-clips "$CLIPS" --workers "$WORKERS" --seed "$SEED" --source demos \
   --frames "$FRAMES" --height 256 --width 448 --colmap-first-octave 0 --colmap-features 1024 --pycolmap-fraction "${PYCOLMAP_FRACTION:-0.05}" \
   --label-trajectory "${LABEL_TRAJECTORY:-hand}" --inpaint "${INPAINT:-cv2}" --min-hand-fraction "${MIN_HAND_FRACTION:-0.5}" \
+  $CLOSE_FLAG \
   --time-budget-s "$BUILD_BUDGET" > "$OUT_ROOT/build.log" 2>&1 & pb=$!
 if [ "$WARM_COMPILE" = "1" ]; then
   # The compiled step depends on the shapes and configs only (not on the data), so a few shards are enough: as

@@ -163,3 +163,14 @@ def test_min_hand_fraction_filters_a_clip_that_loses_the_hand():
             assert "min_hand_fraction" in str(e)
         else:
             raise AssertionError(f"min_hand_fraction={bad} was accepted")
+
+
+def test_cli_close_to_stop_is_refused_for_sources_that_do_not_read_it(tmp_path):
+    from typer.testing import CliRunner
+
+    from vidbot_jax.cli import app
+
+    res = CliRunner().invoke(app, ["build-dataset", "--out-dir", str(tmp_path / "d"), "--num-clips", "1",
+                                   "--source", "synthetic", "--close-to-stop"])
+    assert res.exit_code == 2 and "--close-to-stop" in res.output and "demos" in res.output
+    assert not (tmp_path / "d").exists()

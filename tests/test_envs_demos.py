@@ -50,3 +50,22 @@ def test_dataset_source_cycles_tasks_and_trims_to_contact():
     b = demos.dataset_source(1, 5, opts)
     assert a.meta["task"] == "T06" and b.meta["task"] == "T10"
     assert a.num_frames == 4 and a.meta["trimmed_to_contact"] == 3
+
+
+def test_close_to_stop_ends_closing_demos_shut_and_leaves_other_tasks_alone():
+    from envs.instance import build_task
+
+    def motion(task_id, seed, close_to_stop):
+        inst = build_task(task_id, demos.DEMO_SEED_OFFSET + seed)
+        cfg = demos.DemoConfig(num_frames=12, close_to_stop=close_to_stop)
+        return demos._motion(inst, np.random.default_rng([int(task_id[1:]), seed, 4]), cfg)
+
+    short = 0
+    for seed in range(8):
+        default, shut = motion("T01", seed, False), motion("T01", seed, True)
+        assert shut["target_dof"] == 0.0 and abs(shut["dof"][-1]) < 1e-9  # the hinge door ends at its stop
+        assert shut["dof"][0] == default["dof"][0]  # the same opening angle and timing: only the end changes
+        short += abs(default["target_dof"]) >= 0.1  # the default's end misses T01's |q| < 0.1 now and then
+    assert short >= 1
+    a, b = motion("T04", 3, False), motion("T04", 3, True)  # opening: the goal is not a joint limit
+    assert a["target_dof"] == b["target_dof"] and np.array_equal(a["hand"], b["hand"])

@@ -334,10 +334,15 @@ def build_dataset(
                                             "hand-less render, a stand-in for the paper's video inpainting)."),
     min_hand_fraction: float = typer.Option(0.5, help="Quality filter: reject clips whose hand centre was found in "
                                                       "fewer of the frames (1.0: the hand in every frame)."),
+    close_to_stop: bool = typer.Option(False, help="demos source: closing demonstrations push the part shut "
+                                                   "against its stop (envs.demos.DemoConfig.close_to_stop)."),
 ) -> None:
     """Build a training dataset from human-hand demonstrations (parallel, progress bar, resumable)."""
     from vidbot_jax.data.build import build_dataset_main
 
+    if close_to_stop and source != "demos":
+        console.print(f"[red]error:[/red] --close-to-stop is an option of the demos source; got --source {source}")
+        raise typer.Exit(2)
     try:
         report = build_dataset_main(out_dir, num_clips, workers=workers, seed=seed, source=source, frames=frames,
                                     height=height, width=width, pycolmap_fraction=pycolmap_fraction,
@@ -345,7 +350,8 @@ def build_dataset(
                                     batch_size=batch_size, shard_size=shard_size, colmap_features=colmap_features,
                                     colmap_first_octave=colmap_first_octave, refine_iterations=refine_iterations,
                                     time_budget_s=time_budget_s, label_trajectory=label_trajectory,
-                                    inpaint=inpaint, min_hand_fraction=min_hand_fraction)
+                                    inpaint=inpaint, min_hand_fraction=min_hand_fraction,
+                                    source_options={"close_to_stop": True} if close_to_stop else None)
     except ValueError as e:
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from e
