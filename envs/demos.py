@@ -46,7 +46,7 @@ class DemoConfig:
       dof_scale: the final DoF is ``q0 + (goal - q0) * U(dof_scale)`` (clipped to the joint range).
       close_to_stop: a task whose goal is a joint limit (every closing task: the closed door or drawer) ends at
         that limit, as a person pushes a part shut against its stop; False (the shipped model's data) draws it
-        from ``dof_scale`` as every other task, so a quarter of those demonstrations end short of the closed
+        from ``dof_scale`` as every other task, so about a quarter of those demonstrations end short of the closed
         threshold (for example a hinge door at 0.85 of its swing).
       lift_sway: lateral drift of lifted objects over the motion, metres.
       jitter: hand position jitter (std of a smooth signal), metres.
