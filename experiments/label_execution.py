@@ -115,9 +115,9 @@ def main(argv=None) -> dict:
     from vidbot_jax.extraction.labels import LabelConfig, extract_labels
 
     tasks = [get_task(t.strip()).task_id for t in args.tasks.split(",") if t.strip()]
-    cfg = DemoConfig(num_frames=args.frames, height=args.height, width=args.width, close_to_stop=args.close_to_stop)
     options = {"num_frames": args.frames, "height": args.height, "width": args.width,
                "close_to_stop": args.close_to_stop}
+    cfg = DemoConfig(**options)
     rollouts, skipped = [], []
     for task, seed in tqdm([(t, s) for t in tasks for s in range(args.seeds)], desc="label execution"):
         if args.pipeline:

@@ -87,7 +87,7 @@ export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$OUT_ROOT/jax_cach
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 hw_flag() { if [ -n "$1" ]; then echo "--resize-hw $1"; fi; }
 init_flag() { case $1 in goal|contact|fine) if [ -n "${INIT_FROM:-}" ]; then echo "--init-from $INIT_FROM"; fi ;; esac; }
-skip_flag() {  # the fine model's own options
+fine_flags() {  # the fine model's own options
   if [ "$1" != "fine" ]; then return; fi
   if [ "$X0_SKIP" = "1" ]; then echo "--x0-skip"; fi
   if [ -n "$FINE_CUBE" ]; then echo "--cube-half-side $FINE_CUBE"; fi
@@ -98,7 +98,7 @@ wants() { case " $MODELS " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
 train() {  # model steps batch memory-fraction out-dir budget hw
   XLA_PYTHON_CLIENT_MEM_FRACTION=$4 $VIDBOT train "$1" --out-dir "$5" --data "$DATA" --steps "$2" \
     --batch-size "$3" --seed "$SEED" --warmup-steps "$WARMUP" --log-every 50 --checkpoint-every 100000 \
-    --time-budget-s "$6" $(val_flags "$1") $(hw_flag "$7") $(init_flag "$1") $(skip_flag "$1") $SMALL_FLAG
+    --time-budget-s "$6" $(val_flags "$1") $(hw_flag "$7") $(init_flag "$1") $(fine_flags "$1") $SMALL_FLAG
 }
 train_all() {  # out-root budget: the three trainings concurrently on the one GPU
   local main=() extra=()

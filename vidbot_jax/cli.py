@@ -340,10 +340,9 @@ def build_dataset(
     """Build a training dataset from human-hand demonstrations (parallel, progress bar, resumable)."""
     from vidbot_jax.data.build import build_dataset_main
 
-    if close_to_stop and source != "demos":
-        console.print(f"[red]error:[/red] --close-to-stop is an option of the demos source; got --source {source}")
-        raise typer.Exit(2)
     try:
+        if close_to_stop and source != "demos":
+            raise ValueError(f"--close-to-stop is an option of the demos source; got --source {source}")
         report = build_dataset_main(out_dir, num_clips, workers=workers, seed=seed, source=source, frames=frames,
                                     height=height, width=width, pycolmap_fraction=pycolmap_fraction,
                                     depth_scale_sigma=depth_scale_sigma, optimizer=optimizer,
