@@ -12,8 +12,13 @@ for each ablation, the trials only the full model solved (b) against those only 
 the exact McNemar test (binomial, n = b + c, p = 1/2; one-sided: "the ablation is worse"). Trials of one view
 share a scene and are correlated, so the same test is also given over views (a sign test on the views where the
 two policies' success counts differ), which is the conservative one. The runs must agree on what was measured
-(policies, tasks, gripper, checkpoint, the executor's settings, trajectories per view); a trial that appears in
-two runs is refused. Writes ``<out-dir>/<timestamp>/{metrics.json, table.md, success.png}`` and prints JSON.
+(tasks, gripper, checkpoint, the executor's settings, trajectories per view); a trial that appears twice for one
+policy is refused. The policies may differ between runs: each policy's trials are collected from its own keys and
+scenes whatever else runs beside it (the execution maps over trials; no lane reads another), so Table 2's rows can
+be run in separate calls on the same ``--seed`` and paired afterwards (the full model with V2 and V4 in one run,
+V1, V3 and V5 in another); an ablation is compared with the full model only on identical trials, and one that does
+not cover the full model's trials (nor they its) is refused by name. Writes ``<out-dir>/<timestamp>/{metrics.json,
+table.md, success.png}`` and prints JSON.
 """
 
 from __future__ import annotations
@@ -29,7 +34,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from pool_runs import RELEASE_CONFIG, check_matched, load_metrics, parse_pool_args, trial_identity  # noqa: E402
 
 FULL = "vidbot"
-MATCHED_CONFIG = ("policies", "tasks", "gripper", "exec")  # and the release (pool_runs.same_release)
+# what must agree across pooled runs, and the release (pool_runs.same_release); not the policies (module doc)
+MATCHED_CONFIG = ("tasks", "gripper", "exec")
 
 
 def binomial_tail(k: int, n: int) -> float:
@@ -81,15 +87,18 @@ def pool_policies(runs: list[dict], protocol: str, sources: list[str]) -> dict[s
     return pooled
 
 
-def paired_comparison(full: list[dict], ablation: list[dict], protocol: str) -> dict:
-    """The exact McNemar test over paired trials and the sign test over views (full model first)."""
+def paired_comparison(full: list[dict], ablation: list[dict], protocol: str, name: str = "the ablation") -> dict:
+    """The exact McNemar test over paired trials and the sign test over views (full model first); ValueError
+    naming ``name`` unless the two were run on the same trials."""
     from envs.protocol import record_view
 
     a = {trial_identity(r, protocol): bool(r["success"]) for r in full}
     o = {trial_identity(r, protocol): bool(r["success"]) for r in ablation}
     if a.keys() != o.keys():
-        raise ValueError(f"the full model and the ablation were not run on the same trials "
-                         f"({len(a.keys() - o.keys())} / {len(o.keys() - a.keys())} unmatched)")
+        raise ValueError(f"the full model and {name} were not run on the same trials: "
+                         f"{len(a.keys() - o.keys())} of the full model's trials are not in {name}'s and "
+                         f"{len(o.keys() - a.keys())} of {name}'s not in the full model's (pool the same seeds "
+                         "for both)")
     b = sum(a[k] and not o[k] for k in a)
     c = sum(o[k] and not a[k] for k in a)
     views: dict[tuple, list[int]] = {}
@@ -129,7 +138,7 @@ def main(argv=None) -> dict:
     runs = [load_metrics(p) for p in args.runs]
     pooled = pool_policies(runs, args.protocol, list(args.runs))
     summaries = {pol: summarize_records(recs) for pol, recs in pooled.items()}
-    paired = ({pol: paired_comparison(pooled[FULL], recs, args.protocol)
+    paired = ({pol: paired_comparison(pooled[FULL], recs, args.protocol, pol)
                for pol, recs in pooled.items() if pol != FULL} if FULL in pooled else {})
     paper = {k: v for k, v in PAPER_TABLE2.items() if k in pooled}
     n = sum(s["n"] for s in summaries.values())
@@ -145,6 +154,7 @@ def main(argv=None) -> dict:
                                for src, r in zip(args.runs, runs, strict=True)), ""]
     out = {"config": {"experiment": "pool_ablation", "protocol": args.protocol,
                       "matched": {k: runs[0]["config"].get(k) for k in (*MATCHED_CONFIG, *RELEASE_CONFIG)},
+                      "policies": list(pooled),
                       "sources": list(args.runs), "source_digests": [r.get("digest") for r in runs],
                       "argv": sys.argv[1:] if argv is None else list(argv)},
            "protocols": {args.protocol: {pol: {"mean_success": s["mean_success"],

@@ -18,13 +18,14 @@ def _record(task, inst, view, rank, success):
             "attached": True, "dof_final": 0.4 if success else 0.1}
 
 
-def _run(seed, full, ablation):
-    """An ablation run of one view (instance seed * 1000) with the given per-rank successes."""
-    cfg = {"experiment": "ablation", "policies": ["vidbot", "vidbot-V5"], "tasks": "T06", "gripper": "franka",
+def _run(seed, full, ablation, policies=("vidbot", "vidbot-V5")):
+    """An ablation run of one view (instance seed * 1000) with the given per-rank successes of ``policies``
+    (the full model's, then every other's)."""
+    cfg = {"experiment": "ablation", "policies": list(policies), "tasks": "T06", "gripper": "franka",
            "exec": {"hold_steps": 30}, "checkpoint": None, "seed": seed,
            "extended": {"trajectories": len(full)}}
-    trials = {"vidbot": [_record("T06", seed * 1000, 0, k, s) for k, s in enumerate(full)],
-              "vidbot-V5": [_record("T06", seed * 1000, 0, k, s) for k, s in enumerate(ablation)]}
+    trials = {pol: [_record("T06", seed * 1000, 0, k, s) for k, s in enumerate(full if i == 0 else ablation)]
+              for i, pol in enumerate(policies)}
     return {"config": cfg, "trials": {"extended": trials}, "digest": f"d{seed}"}
 
 
@@ -76,3 +77,23 @@ def test_overlapping_or_mismatched_runs_are_refused():
     d["config"]["experiment"] = "benchmark"
     with pytest.raises(ValueError, match="not an ablation run"):
         pool_ablation.pool_policies([d], "extended", ["d"])
+
+
+def test_rows_run_separately_on_the_same_scenes_are_paired(tmp_path):
+    """Table 2's rows in two runs of one seed (full + V2, then V1 + V3) pair V1 and V3 with the full model."""
+    runs = {"a": _run(0, [1, 1, 0, 0], [1, 0, 0, 0], policies=("vidbot", "vidbot-V2")),
+            "b": _run(0, [0, 1, 0, 1], [0, 0, 0, 0], policies=("vidbot-V1", "vidbot-V3"))}
+    for name, r in runs.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.json").write_text(json.dumps(r))
+    out = pool_ablation.main([str(tmp_path / "a"), str(tmp_path / "b"), "--out-dir", ""])
+    assert out["config"]["policies"] == ["vidbot", "vidbot-V2", "vidbot-V1", "vidbot-V3"]
+    # V1: only the full model solved rank 0, only V1 rank 3; V3: only the full model ranks 0 and 1
+    assert (out["paired"]["vidbot-V1"]["trial_test"]["b"], out["paired"]["vidbot-V1"]["trial_test"]["c"]) == (1, 1)
+    assert (out["paired"]["vidbot-V3"]["trial_test"]["b"], out["paired"]["vidbot-V3"]["trial_test"]["c"]) == (2, 0)
+    assert out["paired"]["vidbot-V2"]["trials"] == 4
+    # an ablation measured on other scenes than the full model is refused by name
+    c = _run(1, [1, 0, 0, 0], [0, 0, 0, 0], policies=("vidbot-V4", "vidbot-V5"))
+    pooled = pool_ablation.pool_policies([runs["a"], c], "extended", ["a", "c"])
+    with pytest.raises(ValueError, match="vidbot-V4"):
+        pool_ablation.paired_comparison(pooled["vidbot"], pooled["vidbot-V4"], "extended", "vidbot-V4")
