@@ -97,3 +97,22 @@ def test_rows_run_separately_on_the_same_scenes_are_paired(tmp_path):
     pooled = pool_ablation.pool_policies([runs["a"], c], "extended", ["a", "c"])
     with pytest.raises(ValueError, match="vidbot-V4"):
         pool_ablation.paired_comparison(pooled["vidbot"], pooled["vidbot-V4"], "extended", "vidbot-V4")
+
+
+def test_a_policys_rollouts_do_not_depend_on_the_policies_beside_it(tmp_path):
+    """What pairing rows of separate runs relies on: ``line``'s MJX rollouts are the same to the bit whether it
+    runs first beside ``oracle`` or second beside ``still`` (same batch, other lanes)."""
+    import ablation
+
+    def line_records(policies):
+        out = ablation.main(["--policies", policies, "--tasks", "T06", "--protocol", "extended",
+                             "--views-per-task", "1", "--instances", "1", "--trajectories", "2", "--no-render",
+                             "--backend", "mjx", "--out-dir", str(tmp_path / policies)])
+        m = pool_ablation.load_metrics(out["out_dir"])
+        return m["trials"]["extended"]["line"]
+
+    a, b = line_records("line,oracle"), line_records("still,line")
+    assert len(a) == len(b) == 2
+    for x, y in zip(a, b, strict=True):
+        assert (x["success"], x["dof_final"], x["max_force"]) == (y["success"], y["dof_final"], y["max_force"])
+    assert any(r["dof_final"] > 0.05 for r in a)  # the line policy moved the drawer: the rollouts did run
