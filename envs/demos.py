@@ -299,3 +299,7 @@ def dataset_source(index: int, seed: int, options: dict[str, Any]):
         clip.meta["trimmed_to_contact"] = c
     clip.meta["index"] = int(index)
     return clip
+
+
+# the dataset builder refuses options this source would ignore (vidbot_jax.data.build.BuildConfig)
+dataset_source.option_names = frozenset(f.name for f in dataclasses.fields(DemoConfig)) | {"tasks"}

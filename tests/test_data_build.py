@@ -174,3 +174,27 @@ def test_cli_close_to_stop_is_refused_for_sources_that_do_not_read_it(tmp_path):
                                    "--source", "synthetic", "--close-to-stop"])
     assert res.exit_code == 2 and "--close-to-stop" in res.output and "demos" in res.output
     assert not (tmp_path / "d").exists()
+
+
+def test_source_options_a_source_would_ignore_are_refused(tmp_path):
+    # the Python API: --close-to-stop's option given to a source that does not read it (the CLI refuses it too)
+    try:
+        build.build_dataset_main(str(tmp_path / "d"), 1, source="synthetic", source_options={"close_to_stop": True},
+                                 progress=False)
+    except ValueError as e:
+        assert "close_to_stop" in str(e) and "'synthetic'" in str(e)
+    else:
+        raise AssertionError("close_to_stop was accepted by the synthetic source, which ignores it")
+    assert not (tmp_path / "d").exists()
+    for source, opts in (("analytic", OPTS | {"tasks": ["T06"]}), ("demos", {"hand_radius": 0.05})):
+        try:
+            build.BuildConfig(num_clips=1, source=source, source_options=opts)
+        except ValueError as e:
+            assert source in str(e) and str(sorted(set(opts) - build.source_option_names(source))) in str(e)
+        else:
+            raise AssertionError(f"the {source} source accepted options it does not read: {opts}")
+    # every option a built-in source reads is accepted, and a user's source without option_names is not checked
+    assert {"close_to_stop", "tasks", "num_frames"} <= build.source_option_names("demos")
+    build.BuildConfig(num_clips=1, source="demos", source_options={"close_to_stop": True, "tasks": ["T01"]})
+    assert build.source_option_names("vidbot_jax.extraction.synthetic:make_clip") is None
+    build.BuildConfig(num_clips=1, source="vidbot_jax.extraction.synthetic:make_clip", source_options={"any": 1})

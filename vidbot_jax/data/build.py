@@ -57,7 +57,9 @@ class BuildConfig:
       num_clips: clips attempted (indices 0..N-1).
       seed: root seed; clip i's clip / stand-in / SfM seeds are ``SeedSequence([seed, i])`` draws.
       source: a key of ``SOURCES`` or ``"module:function"``.
-      source_options: passed to the source (e.g. num_frames, height, width, tasks).
+      source_options: passed to the source (e.g. num_frames, height, width, tasks). A source function that
+        names the options it reads (its ``option_names`` attribute, as the three built-in sources do) refuses any
+        other: an option it would ignore would build another dataset than the one asked for.
       shard_size: clips per chunk / shard.
       pycolmap_fraction: fraction of clips through real pycolmap (evenly spaced).
       depth_scale_sigma: the metric-depth stand-in's per-frame log-normal scale error.
@@ -98,6 +100,11 @@ class BuildConfig:
         if not 0.0 <= self.min_hand_fraction <= 1.0:
             raise ValueError(f"min_hand_fraction must be in [0, 1] (a fraction of the clip's frames); "
                              f"got {self.min_hand_fraction!r}")
+        names = source_option_names(self.source)
+        unread = sorted(set(self.source_options) - names) if names is not None else []
+        if unread:
+            raise ValueError(f"source_options {unread} are not read by the {self.source!r} source, which would "
+                             f"ignore them; it reads {sorted(names)}")
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -124,6 +131,13 @@ def _resolve(source: str):
         raise ValueError(f"source must be one of {sorted(SOURCES)} or 'module:function'; got {source!r}")
     mod, fn = spec.split(":", 1)
     return getattr(importlib.import_module(mod), fn)
+
+
+def source_option_names(source: str) -> frozenset[str] | None:
+    """The ``source_options`` keys that ``source`` reads (its function's ``option_names``); None where the
+    function does not say (a ``"module:function"`` source of the user's without the attribute)."""
+    names = getattr(_resolve(source), "option_names", None)
+    return None if names is None else frozenset(names)
 
 
 def _inject(clip, st, fault: str):

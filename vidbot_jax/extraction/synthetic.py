@@ -686,6 +686,9 @@ def dataset_source(index: int, seed: int, options: dict[str, Any]) -> Clip:
     return clip
 
 
+dataset_source.option_names = frozenset(f.name for f in dataclasses.fields(SyntheticConfig))
+
+
 def analytic_source(index: int, seed: int, options: dict[str, Any]) -> Clip:
     """Ray-cast clip (:func:`analytic_scene`) with a shaded RGB: no rendering context, for tests and quick runs.
     ``options``: num_frames, height, width, hand_radius."""
@@ -704,3 +707,6 @@ def analytic_source(index: int, seed: int, options: dict[str, Any]) -> Clip:
     return Clip(rgb=rgb, depth=a["depth"], hand_mask=a["hand_mask"], object_mask=a["object_mask"], K=a["K"],
                 cam_from_world=a["cam_from_world"], hand_world=a["hand_world"], object_world=a["hand_world"],
                 rgb0_clean=clean, instruction="move the ball", meta=meta)
+
+
+analytic_source.option_names = frozenset({"num_frames", "height", "width", "hand_radius"})
