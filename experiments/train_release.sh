@@ -143,7 +143,10 @@ n = sum(m['num_samples'] for m in completed_shards(sys.argv[1]).values())
 sys.exit(0 if n - math.ceil(n * float(sys.argv[3])) >= int(sys.argv[2]) + 1 else 1)" "$DATA" "$max_batch" "$VAL_FRACTION" \
       2> /dev/null
   }
-  until enough_samples || ! kill -0 $pb 2> /dev/null; do sleep 3; done
+  # stop waiting at the build's deadline too: the kill below must not wait on a build that commits too little
+  until enough_samples || ! kill -0 $pb 2> /dev/null || [ "$(date +%s)" -ge $((t0 + BUILD_BUDGET + BUILD_GRACE)) ]; do
+    sleep 3
+  done
   mkdir -p "$OUT_ROOT/warm"
   (train_all "$OUT_ROOT/warm" 0 && echo "{\"warm_compile_s\": $(($(date +%s) - t0))}" > "$OUT_ROOT/warm/done.json") &
   pw=$!
