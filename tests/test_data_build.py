@@ -198,3 +198,10 @@ def test_source_options_a_source_would_ignore_are_refused(tmp_path):
     build.BuildConfig(num_clips=1, source="demos", source_options={"close_to_stop": True, "tasks": ["T01"]})
     assert build.source_option_names("vidbot_jax.extraction.synthetic:make_clip") is None
     build.BuildConfig(num_clips=1, source="vidbot_jax.extraction.synthetic:make_clip", source_options={"any": 1})
+    for bad in ("no_such_module:f", "vidbot_jax.extraction.synthetic:no_such_source", "pictures"):
+        try:
+            build.BuildConfig(num_clips=1, source=bad)
+        except ValueError as e:
+            assert repr(bad) in str(e)
+        else:
+            raise AssertionError(f"source {bad!r} was accepted")

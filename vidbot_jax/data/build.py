@@ -130,7 +130,10 @@ def _resolve(source: str):
     if ":" not in spec:
         raise ValueError(f"source must be one of {sorted(SOURCES)} or 'module:function'; got {source!r}")
     mod, fn = spec.split(":", 1)
-    return getattr(importlib.import_module(mod), fn)
+    try:
+        return getattr(importlib.import_module(mod), fn)
+    except (ImportError, AttributeError) as e:
+        raise ValueError(f"source {source!r}: no function {fn!r} in an importable module {mod!r} ({e})") from e
 
 
 def source_option_names(source: str) -> frozenset[str] | None:
