@@ -132,6 +132,9 @@ $VIDBOT build-dataset --out-dir "$DATA" --num-clips "$CLIPS" --workers "$WORKERS
   --label-trajectory "${LABEL_TRAJECTORY:-hand}" --inpaint "${INPAINT:-cv2}" --min-hand-fraction "${MIN_HAND_FRACTION:-0.5}" \
   $CLOSE_FLAG \
   --time-budget-s "$BUILD_BUDGET" > "$OUT_ROOT/build.log" 2>&1 & pb=$!
+# The build stops itself at its budget; a build that has not exited BUILD_GRACE s later (one H100 run hung after
+# its pool was torn down, with its shards committed) is killed, and training goes on with the committed shards.
+build_deadline=$((t0 + BUILD_BUDGET + BUILD_GRACE))
 if [ "$WARM_COMPILE" = "1" ]; then
   # The compiled step depends on the shapes and configs only (not on the data), so a few shards are enough: as
   # many samples as the largest batch needs after the hold-out (one 32-sample shard failed the fine model's
@@ -144,16 +147,13 @@ sys.exit(0 if n - math.ceil(n * float(sys.argv[3])) >= int(sys.argv[2]) + 1 else
       2> /dev/null
   }
   # stop waiting at the build's deadline too: the kill below must not wait on a build that commits too little
-  until enough_samples || ! kill -0 $pb 2> /dev/null || [ "$(date +%s)" -ge $((t0 + BUILD_BUDGET + BUILD_GRACE)) ]; do
+  until enough_samples || ! kill -0 $pb 2> /dev/null || [ "$(date +%s)" -ge $build_deadline ]; do
     sleep 3
   done
   mkdir -p "$OUT_ROOT/warm"
   (train_all "$OUT_ROOT/warm" 0 && echo "{\"warm_compile_s\": $(($(date +%s) - t0))}" > "$OUT_ROOT/warm/done.json") &
   pw=$!
 fi
-# The build stops itself at its budget; a build that has not exited BUILD_GRACE s later (one H100 run hung after
-# its pool was torn down, with its shards committed) is killed, and training goes on with the committed shards.
-build_deadline=$((t0 + BUILD_BUDGET + BUILD_GRACE))
 build_killed=0
 while kill -0 $pb 2> /dev/null; do
   if [ "$(date +%s)" -ge "$build_deadline" ]; then
