@@ -32,16 +32,18 @@ def test_seeds_are_deterministic_and_distinct():
 
 
 def test_faulty_clips_are_skipped_with_reasons_and_the_build_goes_on(tmp_path):
-    cfg = build.BuildConfig(num_clips=5, source="analytic", source_options=OPTS, shard_size=5,
+    cfg = build.BuildConfig(num_clips=6, source="analytic", source_options=OPTS, shard_size=6,
                             pycolmap_fraction=0.0, refine_iterations=10,
-                            inject_faults={0: "no_hand", 1: "nan_depth", 2: "empty_mask", 3: "two_frames"})
+                            inject_faults={0: "no_hand", 1: "nan_depth", 2: "empty_mask", 3: "two_frames",
+                                           4: "empty_mask0"})
     rep = build.build_dataset(str(tmp_path), cfg, workers=1, progress=False)
     reasons = {s["clip_id"]: s["reason"] for s in rep["skipped_clips"]}
-    assert reasons == {0: "no_hand", 1: "depth_all_invalid", 2: "empty_object_mask", 3: "too_few_frames"}
+    assert reasons == {0: "no_hand", 1: "depth_all_invalid", 2: "empty_object_mask", 3: "too_few_frames",
+                       4: "empty_object_mask0"}
     assert rep["kept"] == 1 and rep["complete"]
     ds = AffordanceDataset(str(tmp_path))
     m = ds[0]["meta"]
-    assert m["clip_id"] == 4 and m["sfm_backend"] == "gt_noise" and set(m["seeds"]) == {"clip", "standins", "sfm"}
+    assert m["clip_id"] == 5 and m["sfm_backend"] == "gt_noise" and set(m["seeds"]) == {"clip", "standins", "sfm"}
     assert np.all(np.isfinite(ds[0]["trajectory"])) and ds[0]["rgb"].shape == (64, 80, 3)
 
 
@@ -138,7 +140,7 @@ def test_label_trajectory_is_recorded_and_an_older_dataset_json_still_resumes(tm
         raise AssertionError("an unknown label_trajectory was accepted")
 
 
-def test_min_hand_fraction_filters_a_clip_that_loses_the_hand():
+def test_min_hand_fraction_filters_a_clip_that_loses_the_hand(monkeypatch):
     # clip 4 of a one-task demos build (T06, root seed 0): the hand centre is missing in 1 of its 24 frames
     # (found by `experiments/label_execution.py --pipeline`); the default filter keeps it, 1.0 rejects it
     from vidbot_jax.extraction import pipeline
@@ -156,6 +158,13 @@ def test_min_hand_fraction_filters_a_clip_that_loses_the_hand():
     assert 0.5 <= kept["meta"]["quality"]["hand_frame_fraction"] < 1.0
     rejected = build.finalize_clip(prep, out, strict)
     assert rejected["status"] == "skip" and rejected["reason"] == "filtered:few_hand_frames", rejected
+    # an exception while finishing one clip is that clip's skip with its message, not the end of the build
+    def broken_finish(*args, **kwargs):
+        raise RuntimeError("injected")
+    monkeypatch.setattr(pipeline, "finish", broken_finish)
+    err = build.finalize_clip(prep, out, cfg)
+    assert err["status"] == "skip" and err["reason"] == "extraction_error" and err["clip_id"] == 4, err
+    assert err["detail"] == "RuntimeError: injected" and "broken_finish" in err["traceback"]
     for bad in (-0.1, 1.5):
         try:
             build.BuildConfig(num_clips=1, min_hand_fraction=bad)

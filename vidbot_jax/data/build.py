@@ -21,6 +21,7 @@ SfM backends, chosen per clip and recorded per sample:
 
 Skipped clips (each with a reason in the shard JSON and the report; the build goes on): ``too_few_frames``,
 ``depth_all_invalid``, ``no_hand``, ``empty_object_mask`` (:func:`vidbot_jax.extraction.quality.check_inputs`),
+``empty_object_mask0`` (no object in the hand-less first frame, the models' input),
 ``sfm_*`` (no model / too few registered frames), ``first_frame_unregistered``, ``filtered:<reasons>`` (the
 quality filter), ``generator_error`` / ``extraction_error`` (an exception; the message is kept).
 """
@@ -46,7 +47,7 @@ SOURCES = {
     "analytic": "vidbot_jax.extraction.synthetic:analytic_source",
     "demos": "envs.demos:dataset_source",
 }
-FAULTS = ("no_hand", "nan_depth", "empty_mask", "two_frames")
+FAULTS = ("no_hand", "nan_depth", "empty_mask", "empty_mask0", "two_frames")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,6 +151,8 @@ def _inject(clip, st, fault: str):
         st.depth[:] = np.nan
     elif fault == "empty_mask":
         st.object_mask[:] = False
+    elif fault == "empty_mask0":
+        st.object_mask0_inpainted[:] = False
     elif fault == "two_frames":
         for name in ("rgb", "depth", "hand_mask", "object_mask", "cam_from_world", "hand_world", "object_world"):
             setattr(clip, name, getattr(clip, name)[:2])
@@ -162,6 +165,8 @@ def _inject(clip, st, fault: str):
 def _object_box(mask: np.ndarray) -> np.ndarray:
     """Tight box (u0, v0, u1, v1) in pixel edges (+-0.5 around the extreme pixels, as vidbot_jax.coarse)."""
     v, u = np.nonzero(mask)
+    if v.size == 0:
+        raise ValueError("object_mask0: no object pixels, so no object box")
     return np.array([u.min() - 0.5, v.min() - 0.5, u.max() + 0.5, v.max() + 0.5], np.float32)
 
 
@@ -205,6 +210,9 @@ def prepare_clip(index: int, cfg: BuildConfig) -> dict[str, Any]:
         if fault:
             _inject(clip, st, fault)
         quality.check_inputs(st.depth, st.hand_mask, st.object_mask)
+        if not st.object_mask0_inpainted.any():
+            # the model's input frame: an object eroded away there (tiny, at the border) leaves no box to train on
+            raise quality.ClipSkipped("empty_object_mask0", "no object pixels in the hand-less first frame")
         ecfg = _extraction_config(cfg)
         static = pipeline.static_mask(st.hand_mask, st.object_mask, ecfg.static_dilate)
         if backend == "pycolmap":
@@ -266,7 +274,20 @@ def unpack_inputs(prep: dict[str, Any]):
 
 def finalize_clip(prep: dict[str, Any], out, cfg: BuildConfig) -> dict[str, Any]:
     """Labels, quality filter and the dataset sample from a prepared clip and its optimizer outputs
-    (one clip's slice of :class:`~vidbot_jax.extraction.pipeline.OptimOutputs`)."""
+    (one clip's slice of :class:`~vidbot_jax.extraction.pipeline.OptimOutputs`).
+
+    An exception in one clip is that clip's ``extraction_error`` skip (message and traceback kept), never the end
+    of a build of thousands of clips.
+    """
+    try:
+        return _finalize_clip(prep, out, cfg)
+    except Exception as e:
+        return {"clip_id": prep["clip_id"], "status": "skip", "seeds": prep["seeds"],
+                "sfm_backend": prep["sfm_backend"], "reason": "extraction_error",
+                "detail": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc(limit=3)}
+
+
+def _finalize_clip(prep: dict[str, Any], out, cfg: BuildConfig) -> dict[str, Any]:
     from vidbot_jax.extraction import pipeline, sfm
 
     index = prep["clip_id"]
@@ -276,10 +297,7 @@ def finalize_clip(prep: dict[str, Any], out, cfg: BuildConfig) -> dict[str, Any]
     stub = sfm.SfmResult(K=prep["K"], cam_from_world=np.zeros((T, 4, 4)), registered=prep["registered"],
                          points=np.zeros((0, 3)), obs_frame=np.zeros(0, np.int32), obs_point=np.zeros(0, np.int32),
                          obs_uv=np.zeros((0, 2), np.float32), backend=prep["sfm_backend"])
-    try:
-        res = pipeline.finish(out, stub, None, None, T, ecfg, seed=prep["seeds"]["standins"], hands=prep["hands"])
-    except Exception as e:
-        return skip | {"reason": "extraction_error", "detail": f"{type(e).__name__}: {e}"}
+    res = pipeline.finish(out, stub, None, None, T, ecfg, seed=prep["seeds"]["standins"], hands=prep["hands"])
     if not res.quality["passed"] or res.labels is None:
         return skip | {"reason": "filtered:" + ",".join(res.quality["reasons"]),
                        "detail": f"quality {res.quality['quality']:.2f} cm"}
