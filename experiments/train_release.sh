@@ -13,7 +13,10 @@
 #   GOAL_HW CONTACT_HW (empty: the dataset's 256x448)   train that predictor on images resized to HxW
 #   WARM_COMPILE (1)   while the build runs, compile each training step once (on the first committed shard) into
 #       the persistent compilation cache, so that the real runs start stepping at once (a GPU compile of the
-#       goal predictor took 128 s otherwise); the warm-up runs go to $OUT_ROOT/warm/
+#       goal predictor took 128 s otherwise); the warm-up runs go to $OUT_ROOT/warm/ and read only the first
+#       committed shards that fill the largest batch ($OUT_ROOT/warm/data, links), not a finished build's every clip
+#   CHECKPOINT_EVERY (5000)   steps between training checkpoints: a run killed from outside (a device's time limit)
+#       keeps its last one, and the same command resumes from it
 #   VRB (1) VRB_STEPS (2000)   also train the VRB baseline's direction network (issue 8) -> $OUT_ROOT/vrb/release
 #   OCTO (1) OCTO_STEPS (2000)   also train the Octo baseline, both action heads -> $OUT_ROOT/octo{,_diffusion}/release
 #   INIT_FROM (empty)   a release folder (e.g. assets/checkpoints) whose goal/contact/fine parameters start the three
@@ -74,6 +77,7 @@ case " $MODELS " in *" goal "*" contact "*" fine "*) ;; *)
   if [ -z "$BASE_RELEASE" ]; then echo "MODELS=\"$MODELS\" needs BASE_RELEASE (or INIT_FROM) for the others"; exit 2; fi ;;
 esac
 SMALL_FLAG=""
+CHECKPOINT_EVERY=${CHECKPOINT_EVERY:-5000}
 CLOSE_FLAG=""
 case ${CLOSE_TO_STOP:-0} in 0) ;; 1) CLOSE_FLAG="--close-to-stop" ;; *) echo "CLOSE_TO_STOP: 0 or 1"; exit 2 ;; esac
 if [ "${SMALL:-0}" = "1" ]; then SMALL_FLAG="--small"; fi
@@ -97,7 +101,7 @@ val_flags() { case $1 in goal|contact|fine) echo "--val-fraction $VAL_FRACTION -
 wants() { case " $MODELS " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
 train() {  # model steps batch memory-fraction out-dir budget hw
   XLA_PYTHON_CLIENT_MEM_FRACTION=$4 $VIDBOT train "$1" --out-dir "$5" --data "$DATA" --steps "$2" \
-    --batch-size "$3" --seed "$SEED" --warmup-steps "$WARMUP" --log-every 50 --checkpoint-every 100000 \
+    --batch-size "$3" --seed "$SEED" --warmup-steps "$WARMUP" --log-every 50 --checkpoint-every "$CHECKPOINT_EVERY" \
     --time-budget-s "$6" $(val_flags "$1") $(hw_flag "$7") $(init_flag "$1") $(fine_flags "$1") $SMALL_FLAG
 }
 train_all() {  # out-root budget: the three trainings concurrently on the one GPU
@@ -150,8 +154,31 @@ sys.exit(0 if n - math.ceil(n * float(sys.argv[3])) >= int(sys.argv[2]) + 1 else
   until enough_samples || ! kill -0 $pb 2> /dev/null || [ "$(date +%s)" -ge $build_deadline ]; do
     sleep 3
   done
+  # A finished build (a resumed one) has every clip committed: the warm-up reads the first shards only, through
+  # links (5,084 clips loaded twice cost 2 min of an H200 call whose fine run then missed its checkpoint).
   mkdir -p "$OUT_ROOT/warm"
-  (train_all "$OUT_ROOT/warm" 0 && echo "{\"warm_compile_s\": $(($(date +%s) - t0))}" > "$OUT_ROOT/warm/done.json") &
+  $PYTHON - "$DATA" "$OUT_ROOT/warm/data" "$max_batch" "$VAL_FRACTION" << 'PY'
+import glob, json, math, os, shutil, sys
+src, dst, batch, val = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
+shutil.rmtree(dst, ignore_errors=True)
+os.makedirs(os.path.join(dst, "shards"))
+shutil.copy(os.path.join(src, "dataset.json"), dst)
+n = 0
+for js in sorted(glob.glob(os.path.join(src, "shards", "shard-*.json"))):
+    if n - math.ceil(n * val) >= batch + 1:
+        break
+    npz = js[:-5] + ".npz"
+    if not os.path.exists(npz):
+        continue
+    try:
+        with open(js) as f:
+            n += json.load(f)["num_samples"]
+    except (OSError, ValueError, KeyError):
+        continue
+    for p in (js, npz):
+        os.symlink(os.path.abspath(p), os.path.join(dst, "shards", os.path.basename(p)))
+PY
+  (DATA="$OUT_ROOT/warm/data"; train_all "$OUT_ROOT/warm" 0 && echo "{\"warm_compile_s\": $(($(date +%s) - t0))}" > "$OUT_ROOT/warm/done.json") &
   pw=$!
 fi
 build_killed=0

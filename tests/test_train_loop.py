@@ -71,6 +71,9 @@ def test_validation_keeps_the_best_parameters_and_a_resumed_run_keeps_the_same(t
     assert [r["val_loss"] for r in log_b if "val_loss" in r] == [r["val_loss"] for r in scored]
     assert json.loads((tmp_path / "b" / "params_best.json").read_text()) == best
     assert _leaves_equal(checkpoint.load_params(tmp_path / "b" / "params_best"), p_best)
+    # the same command again, on a run that has reached its end: nothing to do, and no error
+    again = coarse_cli.train_coarse_main("goal", out_dir=tmp_path / "b", stop_after=8, **KW)
+    assert again["steps_done"] == 8 and json.loads((tmp_path / "b" / "params_best.json").read_text()) == best
     # another split is another run: refused on resume
     with pytest.raises(ValueError, match="another configuration"):
         coarse_cli.train_coarse_main("goal", out_dir=tmp_path / "b", stop_after=10, **{**KW, "val_fraction": 0.5})

@@ -264,7 +264,8 @@ def fit(task, ds: Samples, cfg: TrainConfig, out: Path, config: dict[str, Any], 
         if done % cfg.checkpoint_every == 0 and done != end:
             ckpt.save(state, meta)
     bar.close()
-    ckpt.save(state, meta)
+    if ckpt.latest_step() != int(state.step):  # a re-run of a finished run steps nowhere and has its checkpoint
+        ckpt.save(state, meta)
     ckpt.close()
     checkpoint.save_params(out / "params_ema", jax.device_get(state.ema_params))
     log = [json.loads(ln) for ln in log_path.read_text().splitlines() if ln] if log_path.exists() else []
