@@ -15,6 +15,8 @@
 #       the persistent compilation cache, so that the real runs start stepping at once (a GPU compile of the
 #       goal predictor took 128 s otherwise); the warm-up runs go to $OUT_ROOT/warm/ and read only the first
 #       committed shards that fill the largest batch ($OUT_ROOT/warm/data, links), not a finished build's every clip
+#   BUILD_ONLY (0)   1: stop after the build and the warm-up compile (both resumable), e.g. a first call under a
+#       device's time limit; the same command without it then resumes the build and trains
 #   CHECKPOINT_EVERY (5000)   steps between training checkpoints: a run killed from outside (a device's time limit)
 #       keeps its last one, and the same command resumes from it
 #   VRB (1) VRB_STEPS (2000)   also train the VRB baseline's direction network (issue 8) -> $OUT_ROOT/vrb/release
@@ -78,6 +80,7 @@ case " $MODELS " in *" goal "*" contact "*" fine "*) ;; *)
 esac
 SMALL_FLAG=""
 CHECKPOINT_EVERY=${CHECKPOINT_EVERY:-5000}
+BUILD_ONLY=${BUILD_ONLY:-0}
 CLOSE_FLAG=""
 case ${CLOSE_TO_STOP:-0} in 0) ;; 1) CLOSE_FLAG="--close-to-stop" ;; *) echo "CLOSE_TO_STOP: 0 or 1"; exit 2 ;; esac
 if [ "${SMALL:-0}" = "1" ]; then SMALL_FLAG="--small"; fi
@@ -208,6 +211,11 @@ t1=$(date +%s)
 echo "{\"build_wall_s\": $((t1 - t0))}" > "$OUT_ROOT/build_time.json"
 if [ "$WARM_COMPILE" = "1" ]; then wait $pw || echo "warm-up compile failed (the real runs compile themselves)"; fi
 t1b=$(date +%s)
+if [ "$BUILD_ONLY" = "1" ]; then
+  echo "{\"build_wall_s\": $((t1 - t0)), \"warm_wait_s\": $((t1b - t1))}" > "$OUT_ROOT/build_time.json"
+  echo "BUILD_ONLY=1: the dataset and the warm-up compile are done; the same command without it resumes and trains"
+  exit 0
+fi
 status=0
 train_all "$OUT_ROOT" "$TRAIN_BUDGET" || status=1
 t2=$(date +%s)
