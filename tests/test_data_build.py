@@ -183,6 +183,12 @@ def test_cli_close_to_stop_is_refused_for_sources_that_do_not_read_it(tmp_path):
                                    "--source", "synthetic", "--close-to-stop"])
     assert res.exit_code == 2 and "--close-to-stop" in res.output and "demos" in res.output
     assert not (tmp_path / "d").exists()
+    # a refusal from deep inside says where it was raised, and its brackets are printed as they are
+    res = CliRunner().invoke(app, ["build-dataset", "--out-dir", str(tmp_path / "d"), "--num-clips", "1",
+                                   "--source", "demos", "--frames", "0"])
+    out = " ".join(res.output.split())
+    assert res.exit_code == 2 and "num_frames (--frames) must be at least 3" in out and "raised in build.py:" in out
+    assert not (tmp_path / "d").exists()
 
 
 def test_source_options_a_source_would_ignore_are_refused(tmp_path):

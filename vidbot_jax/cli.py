@@ -9,6 +9,22 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help="VidBot in JA
 console = Console()
 
 
+def _error_exit(e: BaseException) -> typer.Exit:
+    """Prints a refused input's message with where it was raised, and returns the exit (code 2) to raise.
+
+    The place matters for the long commands: a ValueError from deep inside a build of thousands of clips is
+    otherwise one line with no clue to its origin. The message is printed literally (no rich markup)."""
+    import traceback
+    from pathlib import Path
+
+    from rich.markup import escape
+
+    frames = traceback.extract_tb(e.__traceback__)
+    where = f" (raised in {Path(frames[-1].filename).name}:{frames[-1].lineno}, {frames[-1].name})" if frames else ""
+    console.print(f"[red]error:[/red] {escape(str(e))}[dim]{escape(where)}[/dim]")
+    return typer.Exit(2)
+
+
 @app.command()
 def demo(
     out_dir: str = typer.Option("results/demo", help="Where the overlay PNG, the JSON files and the video go."),
@@ -156,8 +172,7 @@ def eval_(
                      gripper=gripper, backend=backend, video=video, attach_from=attach_from,
                      break_away=break_away)
     except ValueError as e:
-        console.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(2) from e
+        raise _error_exit(e) from e
 
 
 # baseline -> (module, function, trains on --data, extra keyword arguments)
@@ -225,8 +240,7 @@ def train(
     try:
         initialize_distributed(coordinator, num_processes, process_id)
     except ValueError as e:
-        console.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(2) from e
+        raise _error_exit(e) from e
     if size not in ("default", "compact"):
         console.print(f"[red]error:[/red] size must be 'default' or 'compact'; got {size!r}")
         raise typer.Exit(2)
@@ -280,8 +294,7 @@ def train(
                                         resize_hw=parse_hw(resize_hw, "resize_hw") if resize_hw else None,
                                         init_from=init_from, **common, **ours)
     except (ValueError, FileNotFoundError) as e:
-        console.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(2) from e
+        raise _error_exit(e) from e
     console.print(summary)
 
 
@@ -301,8 +314,7 @@ def extract(
         summary = extract_main(clip_dir, out_dir, sfm_backend=sfm_backend, sfm_path=sfm_path, seed=seed,
                                refine=refine)
     except (ValueError, FileNotFoundError) as e:
-        console.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(2) from e
+        raise _error_exit(e) from e
     console.print(summary)
 
 
@@ -352,8 +364,7 @@ def build_dataset(
                                     inpaint=inpaint, min_hand_fraction=min_hand_fraction,
                                     source_options={"close_to_stop": True} if close_to_stop else None)
     except ValueError as e:
-        console.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(2) from e
+        raise _error_exit(e) from e
     console.print({k: v for k, v in report.items() if k not in ("clips", "skipped_clips")})
 
 

@@ -101,6 +101,15 @@ class BuildConfig:
         if not 0.0 <= self.min_hand_fraction <= 1.0:
             raise ValueError(f"min_hand_fraction must be in [0, 1] (a fraction of the clip's frames); "
                              f"got {self.min_hand_fraction!r}")
+        from vidbot_jax.extraction.quality import MIN_FRAMES
+
+        frames = self.source_options.get("num_frames")
+        if frames is not None and int(frames) < MIN_FRAMES:
+            raise ValueError(f"num_frames (--frames) must be at least {MIN_FRAMES}, the fewest a clip is extracted "
+                             f"from; got {frames!r}")
+        for side in ("height", "width"):
+            if self.source_options.get(side) is not None and int(self.source_options[side]) < 1:
+                raise ValueError(f"{side} must be a positive number of pixels; got {self.source_options[side]!r}")
         names = source_option_names(self.source)
         unread = sorted(set(self.source_options) - names) if names is not None else []
         if unread:

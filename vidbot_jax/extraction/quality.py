@@ -109,7 +109,10 @@ class ClipSkipped(ValueError):
         self.detail = detail
 
 
-def check_inputs(depth: np.ndarray, hand_mask: np.ndarray, object_mask: np.ndarray, min_frames: int = 3,
+MIN_FRAMES = 3  # two frames give no trajectory worth smoothing and a degenerate SfM
+
+
+def check_inputs(depth: np.ndarray, hand_mask: np.ndarray, object_mask: np.ndarray, min_frames: int = MIN_FRAMES,
                  min_hand_fraction: float = 0.5, min_hand_pixels: int = 20) -> None:
     """Raises :class:`ClipSkipped` for inputs that cannot be extracted (before any SfM or optimisation).
 
