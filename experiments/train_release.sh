@@ -14,9 +14,13 @@
 #   WARM_COMPILE (1)   while the build runs, compile each training step once (on the first committed shard) into
 #       the persistent compilation cache, so that the real runs start stepping at once (a GPU compile of the
 #       goal predictor took 128 s otherwise); the warm-up runs go to $OUT_ROOT/warm/ and read only the first
-#       committed shards that fill the largest batch ($OUT_ROOT/warm/data, links), not a finished build's every clip
+#       committed shards that fill the largest batch ($OUT_ROOT/warm/data, links), not a finished build's every clip;
+#       it is skipped where an earlier call finished it ($OUT_ROOT/warm/done.json, e.g. a BUILD_ONLY=1 call)
 #   BUILD_ONLY (0)   1: stop after the build and the warm-up compile (both resumable), e.g. a first call under a
 #       device's time limit; the same command without it then resumes the build and trains
+#   MIN_KEPT (0)   refuse to train (exit 3) unless the build has kept at least this many clips, e.g. MIN_KEPT=5000
+#       for issue 7's dataset size: a second call on a fresh machine would otherwise resume a lost build for
+#       BUILD_BUDGET seconds and train on the few clips that made
 #   CHECKPOINT_EVERY (5000)   steps between training checkpoints: a run killed from outside (a device's time limit)
 #       keeps its last one, and the same command resumes from it
 #   VRB (1) VRB_STEPS (2000)   also train the VRB baseline's direction network (issue 8) -> $OUT_ROOT/vrb/release
@@ -81,6 +85,7 @@ esac
 SMALL_FLAG=""
 CHECKPOINT_EVERY=${CHECKPOINT_EVERY:-5000}
 BUILD_ONLY=${BUILD_ONLY:-0}
+MIN_KEPT=${MIN_KEPT:-0}
 CLOSE_FLAG=""
 case ${CLOSE_TO_STOP:-0} in 0) ;; 1) CLOSE_FLAG="--close-to-stop" ;; *) echo "CLOSE_TO_STOP: 0 or 1"; exit 2 ;; esac
 if [ "${SMALL:-0}" = "1" ]; then SMALL_FLAG="--small"; fi
@@ -142,7 +147,14 @@ $VIDBOT build-dataset --out-dir "$DATA" --num-clips "$CLIPS" --workers "$WORKERS
 # The build stops itself at its budget; a build that has not exited BUILD_GRACE s later (one H100 run hung after
 # its pool was torn down, with its shards committed) is killed, and training goes on with the committed shards.
 build_deadline=$((t0 + BUILD_BUDGET + BUILD_GRACE))
-if [ "$WARM_COMPILE" = "1" ]; then
+WARM_NOW=$WARM_COMPILE
+if [ "$WARM_NOW" = "1" ] && [ -f "$OUT_ROOT/warm/done.json" ]; then
+  # a BUILD_ONLY=1 call compiled the steps already: the cache has them (same knobs), and redoing it costs a
+  # device call 20-40 s of process start and cache reads
+  echo "the warm-up compile was done by an earlier call ($OUT_ROOT/warm/done.json): not repeated"
+  WARM_NOW=0
+fi
+if [ "$WARM_NOW" = "1" ]; then
   # The compiled step depends on the shapes and configs only (not on the data), so a few shards are enough: as
   # many samples as the largest batch needs after the hold-out (one 32-sample shard failed the fine model's
   # 64-sample batch, and its real run then spent 145 s of its budget compiling).
@@ -209,12 +221,21 @@ fi
 if ! ls "$DATA"/shards/*.npz > /dev/null 2>&1; then echo "the build committed no shard"; exit 1; fi
 t1=$(date +%s)
 echo "{\"build_wall_s\": $((t1 - t0))}" > "$OUT_ROOT/build_time.json"
-if [ "$WARM_COMPILE" = "1" ]; then wait $pw || echo "warm-up compile failed (the real runs compile themselves)"; fi
+if [ "$WARM_NOW" = "1" ]; then wait $pw || echo "warm-up compile failed (the real runs compile themselves)"; fi
 t1b=$(date +%s)
 if [ "$BUILD_ONLY" = "1" ]; then
   echo "{\"build_wall_s\": $((t1 - t0)), \"warm_wait_s\": $((t1b - t1))}" > "$OUT_ROOT/build_time.json"
   echo "BUILD_ONLY=1: the dataset and the warm-up compile are done; the same command without it resumes and trains"
   exit 0
+fi
+if [ "$MIN_KEPT" -gt 0 ]; then
+  kept=$($PYTHON -c "import sys; from vidbot_jax.data.format import completed_shards
+print(sum(m['num_samples'] for m in completed_shards(sys.argv[1]).values()))" "$DATA")
+  if [ "$kept" -lt "$MIN_KEPT" ]; then
+    echo "MIN_KEPT=$MIN_KEPT: the build in $DATA has kept $kept clips; not training (build more, e.g. BUILD_ONLY=1)"
+    exit 3
+  fi
+  echo "the build has kept $kept clips (MIN_KEPT=$MIN_KEPT)"
 fi
 status=0
 train_all "$OUT_ROOT" "$TRAIN_BUDGET" || status=1
