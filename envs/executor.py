@@ -31,10 +31,12 @@ keep CPU batches <= 64 (tests use <= 16). Compiling one template takes ~20-40 s 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
 import os
+import sys
 from typing import Any
 
 import jax
@@ -43,12 +45,16 @@ import mujoco
 import numpy as np
 from flax import struct
 from jax.sharding import Mesh
-from mujoco import mjx
 
 from envs import prims as P
 from envs.grippers import grasp_rotation
 from envs.instance import TaskArrays, TaskInstance
 from vidbot_jax.train import sharding
+
+# mujoco.mjx announces on stdout that its optional Warp backend is missing; stdout is where our scripts print
+# JSON, so the notice goes to stderr.
+with contextlib.redirect_stdout(sys.stderr):
+    from mujoco import mjx
 
 H_DEFAULT = 80
 ATTACH_FROM = ("grasp_point", "jaw_tips")
