@@ -20,8 +20,6 @@ progress = (dof - q0) / (goal - q0). ``done`` is set on success or collision.
 
 from __future__ import annotations
 
-import contextlib
-import sys
 from typing import Any
 
 import jax
@@ -30,14 +28,10 @@ import numpy as np
 from flax import struct
 
 from envs import prims as P
-from envs.executor import ExecConfig, _quat_conj, _quat_mul, put_model
+from envs.executor import ExecConfig, _quat_conj, _quat_mul, mjx, put_model  # mjx: imported quietly there
 from envs.grippers import grasp_rotation
 from envs.instance import build_task
 from envs.policies import oracle_world
-
-# mujoco.mjx's notice of a missing Warp backend goes to stderr, as in envs.executor.
-with contextlib.redirect_stdout(sys.stderr):
-    from mujoco import mjx
 
 
 @struct.dataclass

@@ -173,24 +173,18 @@ sys.exit(0 if n - math.ceil(n * float(sys.argv[3])) >= int(sys.argv[2]) + 1 else
   # links (5,084 clips loaded twice cost 2 min of an H200 call whose fine run then missed its checkpoint).
   mkdir -p "$OUT_ROOT/warm"
   $PYTHON - "$DATA" "$OUT_ROOT/warm/data" "$max_batch" "$VAL_FRACTION" << 'PY'
-import glob, json, math, os, shutil, sys
+import math, os, shutil, sys
+from vidbot_jax.data.format import completed_shards, shard_paths
 src, dst, batch, val = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
 shutil.rmtree(dst, ignore_errors=True)
 os.makedirs(os.path.join(dst, "shards"))
 shutil.copy(os.path.join(src, "dataset.json"), dst)
 n = 0
-for js in sorted(glob.glob(os.path.join(src, "shards", "shard-*.json"))):
+for index, meta in sorted(completed_shards(src).items()):
     if n - math.ceil(n * val) >= batch + 1:
         break
-    npz = js[:-5] + ".npz"
-    if not os.path.exists(npz):
-        continue
-    try:
-        with open(js) as f:
-            n += json.load(f)["num_samples"]
-    except (OSError, ValueError, KeyError):
-        continue
-    for p in (js, npz):
+    n += meta["num_samples"]
+    for p in shard_paths(src, index):
         os.symlink(os.path.abspath(p), os.path.join(dst, "shards", os.path.basename(p)))
 PY
   (DATA="$OUT_ROOT/warm/data"; train_all "$OUT_ROOT/warm" 0 && echo "{\"warm_compile_s\": $(($(date +%s) - t0))}" > "$OUT_ROOT/warm/done.json") &
