@@ -93,7 +93,8 @@ def _raw_roll(m, d, targets):
     """Bare physics: lax.scan of mjx.step over the controller targets (model and targets are arguments, so all
     tasks of a template share one compiled program)."""
     import jax
-    from mujoco import mjx
+
+    from envs.executor import mjx  # imported quietly there (its missing-Warp notice goes to stderr)
 
     return jax.lax.scan(lambda d, u: (mjx.step(m, d.replace(ctrl=u)), None), d, targets)[0].qpos
 
@@ -115,10 +116,9 @@ def bench_task(task, batches, cfg, repeats, cpu_threads, cpu_batch, do_raw, do_c
     import jax.numpy as jnp
     import mujoco
     import numpy as np
-    from mujoco import mjx
 
     from envs import prims as P
-    from envs.executor import execute_mjx, grasp_quat, make_template_batch, plan_targets, put_model, to_world
+    from envs.executor import execute_mjx, grasp_quat, make_template_batch, mjx, plan_targets, put_model, to_world
     from envs.instance import build_task
 
     inst = build_task(task, 0)
