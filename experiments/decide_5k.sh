@@ -12,6 +12,11 @@
 # shipped ones in assets/checkpoints (the goal and contact files stay: the candidate's release names them), and
 # the release is loaded once to check it. Run `bash experiments/device_trip.sh restore` first.
 #
+# SHIPPED_T1 / SHIPPED_EXT default to the records of the release this script judged against in the fifty-fifth
+# session (the 1,213-clip fine model). Its SHIP made the 5,084-clip model the shipped one; to judge a later
+# candidate against that, set SHIPPED_T1=experiments/runs/table1_paper_h200_2026-12-25_s55_5k_jaw_tips and
+# SHIPPED_EXT=experiments/runs/extended_gpu_det_2026-12-25_s55_5k.
+#
 # Writes OUTD (results/decide_5k): the unpacked records, verdict_breakaway.json, verdict_nobreak.json and
 # compare_runs.py's paired tables and plots. Exit 0: ship; 1: do not ship; 2: records missing or of other trials.
 set -euo pipefail
