@@ -186,3 +186,17 @@ def test_contact_condition_replaces_the_contact_only_where_it_is_used(setup):
     with pytest.raises(ValueError, match="use_contact_condition must have shape"):
         affordance.predict(params, obs, hand, jax.random.key(4), w, CFG, contact_condition=point,
                            use_contact_condition=np.asarray([True, False]))
+
+
+def test_weight_scale_factors_share_the_default_compiled_program(setup):
+    obs, params, hand = setup
+    weights = guidance.ARTICULATE.weights
+    a = affordance.predict(params, obs, hand, jax.random.key(1), weights, CFG)
+    compiled = affordance._predict._cache_size()
+    scaled = dataclasses.replace(CFG, normal_weight_scale=0.5, goal_weight_scale=4.0)
+    b = affordance.predict(params, obs, hand, jax.random.key(1), weights, scaled)
+    assert affordance._predict._cache_size() == compiled  # no second compile
+    np.testing.assert_array_equal(a.trajectories, b.trajectories)  # same weights given: the same program's result
+    # the factors act through config_for_instruction's (traced) weights, not through the compiled config
+    _, w_half = affordance.config_for_instruction("open the cabinet", scaled)
+    assert float(w_half.normal) == 0.5 * float(weights.normal) and float(w_half.goal) == 4.0 * float(weights.goal)

@@ -29,6 +29,8 @@ from vidbot_jax.nn.sampling import bilinear_sample
 Array = jax.Array
 
 ABLATIONS = ("full", "V1", "V2", "V3", "V4", "V5")
+# factors on the verb preset's guidance weights; config_for_instruction turns them into the (traced) weights
+WEIGHT_SCALE_FIELDS = ("goal_weight_scale", "collide_weight_scale", "normal_weight_scale")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,7 +70,7 @@ class AffordanceConfig:
         fine.check_schedule(self.fine, self.num_steps)
         guidance.check_normal_neighbourhood(self.normal_window, self.normal_radius, prefix="normal_")
         ranking.check_ranking(self.ranking, self.ranking_pool)
-        for name in ("goal_weight_scale", "collide_weight_scale", "normal_weight_scale"):
+        for name in WEIGHT_SCALE_FIELDS:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0; got {v}")
@@ -224,11 +226,10 @@ def predict(
         (``weights.path``) pulls the samples toward where ``use_path_points`` (B,) bool is set (default: every
         row): test-time guidance toward a remembered interaction (§4.5); it enters the ranking too.
 
-    The ablations V2-V4 only zero a guidance weight, so they run the full model's compiled program.
+    The ablations V2-V4 only zero a guidance weight and the ``*_weight_scale`` factors only scale the weights,
+    so they run the full model's compiled program (``compiled_config``).
     """
     weights = _ablated(weights, config.ablation)
-    if config.ablation in ("V2", "V3", "V4"):
-        config = dataclasses.replace(config, ablation="full")
     override = None
     if goal_points is not None:
         b = obs.rgb.shape[0]
@@ -259,8 +260,20 @@ def predict(
         path = (jnp.asarray(path_points, jnp.float32), checked_row_mask(use_path_points, b, "use_path_points"))
     elif use_path_points is not None:
         raise ValueError("use_path_points needs path_points")
-    return _predict(params, obs, hand_points, key, weights, config, override, goal_condition, contact_condition,
-                    path)
+    return _predict(params, obs, hand_points, key, weights, compiled_config(config), override, goal_condition,
+                    contact_condition, path)
+
+
+def compiled_config(config: AffordanceConfig) -> AffordanceConfig:
+    """The static argument ``_predict`` is compiled for: ``config`` without what acts only through the (traced)
+    weights, i.e. the ablations V2-V4 as "full" (``_ablated`` zeroed their weight) and the weight-scale factors
+    at their defaults. Configs that differ only there share one compiled program and every number."""
+    ablation = "full" if config.ablation in ("V2", "V3", "V4") else config.ablation
+    return dataclasses.replace(config, ablation=ablation, **_DEFAULT_WEIGHT_SCALES)
+
+
+_DEFAULT_WEIGHT_SCALES = {f.name: f.default for f in dataclasses.fields(AffordanceConfig)
+                          if f.name in WEIGHT_SCALE_FIELDS}
 
 
 def require_finite(x, name: str) -> None:
