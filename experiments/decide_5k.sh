@@ -15,7 +15,10 @@
 # SHIPPED_T1 / SHIPPED_EXT default to the records of the release this script judged against in the fifty-fifth
 # session (the 1,213-clip fine model). Its SHIP made the 5,084-clip model the shipped one; to judge a later
 # candidate against that, set SHIPPED_T1=experiments/runs/table1_paper_h200_2026-12-25_s55_5k_jaw_tips and
-# SHIPPED_EXT=experiments/runs/extended_gpu_det_2026-12-25_s55_5k.
+# SHIPPED_EXT=experiments/runs/extended_gpu_det_2026-12-25_s55_5k (as the fifty-seventh session did). Its SHIP
+# made J_normal at half weight the shipped setting; against the release shipped now, set
+# SHIPPED_T1=experiments/runs/table1_paper_h100_2026-12-25_s57_normal_half_jaw_tips and
+# SHIPPED_EXT=experiments/runs/extended_gpu_det_2026-12-25_s57_normal_half.
 #
 # Writes OUTD (results/decide_5k): the unpacked records, verdict_breakaway.json, verdict_nobreak.json and
 # compare_runs.py's paired tables and plots. Exit 0: ship; 1: do not ship; 2: records missing or of other trials.

@@ -90,15 +90,18 @@ def main(argv=None) -> dict:
         ds_json = Path(args.dataset) / "dataset.json"
         if ds_json.is_file():
             info["dataset_config"] = json.loads(ds_json.read_text()).get("build_config")
-    sampler = {}
+    # the base release's inference settings travel with it: a new fine model packed on top of the shipped
+    # release keeps the sampler and affordance settings the shipped one was measured (and shipped) with
+    sampler, affordance = {}, {}
     if args.base_release is not None:  # its manifest is loaded already unless every model came from a run
         base = (releases[args.base_release][2] if args.base_release in releases
                 else json.loads((Path(args.base_release) / pretrained.RELEASE_FILE).read_text()))
         sampler.update(base.get("sampler", {}))
+        affordance.update(base.get("affordance", {}))
     if args.smooth_sigma is not None:
         sampler["smooth_sigma"] = args.smooth_sigma
     manifest = pretrained.save_release(args.out, AffordanceParams(goal=goal, contact=contact, fine=fine_params),
-                                       config, info, sampler=sampler)
+                                       config, info, sampler=sampler, affordance=affordance)
     sizes = {f.name: f.stat().st_size for f in Path(args.out).glob("*.safetensors")}
     out = {"out": args.out, "files": sizes, "total_bytes": sum(sizes.values()),
            "param_counts": manifest["param_counts"]}

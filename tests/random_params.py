@@ -37,3 +37,14 @@ def perturbed(params, seed: int):
     leaves, tree = jax.tree.flatten(params)
     rng = np.random.default_rng(seed)
     return jax.tree.unflatten(tree, [a + rng.normal(size=a.shape).astype(a.dtype) for a in leaves])
+
+
+def tiny_release_config():
+    """A three-model ``AffordanceConfig`` small enough to init, save and load a release in seconds on a CPU."""
+    from vidbot_jax import affordance, coarse, fine
+
+    fine_cfg = fine.FineConfig(horizon=8, tsdf_resolution=8, feature_dim=4, tsdf_unet_features=(4, 8), unet_base=8,
+                               unet_mults=(1, 2), object_crop=16, vit_dim=16, vit_depth=1, vit_heads=2, cond_dim=16,
+                               time_dim=8, pe_frequencies=2, cond_heads=2)
+    return affordance.AffordanceConfig(goal=coarse.tiny_goal_config(32, 56), contact=coarse.tiny_contact_config(16),
+                                       fine=fine_cfg)

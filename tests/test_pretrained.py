@@ -5,15 +5,11 @@ import json
 import jax
 import numpy as np
 import pytest
-from random_params import numpy_params
+from random_params import numpy_params, tiny_release_config
 
-from vidbot_jax import affordance, coarse, fine, pretrained
+from vidbot_jax import pretrained
 
-FINE = fine.FineConfig(horizon=8, tsdf_resolution=8, feature_dim=4, tsdf_unet_features=(4, 8), unet_base=8,
-                       unet_mults=(1, 2), object_crop=16, vit_dim=16, vit_depth=1, vit_heads=2, cond_dim=16,
-                       time_dim=8, pe_frequencies=2, cond_heads=2)
-CFG = affordance.AffordanceConfig(goal=coarse.tiny_goal_config(32, 56), contact=coarse.tiny_contact_config(16),
-                                  fine=FINE)
+CFG = tiny_release_config()
 
 
 @pytest.fixture(scope="module")
