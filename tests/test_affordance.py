@@ -95,6 +95,16 @@ def test_ablations_change_what_they_should(setup):
         affordance.AffordanceConfig(ablation="V9")
 
 
+def test_ablations_zero_the_weight_of_the_term_they_drop():
+    w = guidance.ARTICULATE.weights
+    zeroed = {"V1": "goal", "V2": "goal", "V3": "normal", "V4": "collide"}
+    for ablation in affordance.ABLATIONS:
+        a = affordance._ablated(w, ablation)
+        for term in ("goal", "collide", "normal"):
+            expected = 0.0 if zeroed.get(ablation) == term else float(getattr(w, term))
+            assert float(getattr(a, term)) == expected, (ablation, term)
+
+
 def test_config_for_instruction_uses_verb_preset():
     cfg, w = affordance.config_for_instruction("pick up the kettle", CFG)
     assert cfg.guidance_resolution == 128 and cfg.include_object_points and float(w.normal) == 10.0

@@ -76,6 +76,10 @@ class AffordanceConfig:
                 raise ValueError(f"{name} must be a finite number >= 0; got {v}")
 
 
+_DEFAULT_WEIGHT_SCALES = {f.name: f.default for f in dataclasses.fields(AffordanceConfig)
+                          if f.name in WEIGHT_SCALE_FIELDS}
+
+
 def config_for_instruction(instruction: str, base: AffordanceConfig = AffordanceConfig()) -> tuple[
         AffordanceConfig, guidance.GuidanceWeights]:
     """The verb preset (DESIGN §5) applied to ``base``: its TSDF resolution and object points, and its weights
@@ -174,14 +178,14 @@ def _observation_scene(obs, pred_c, pred_g, hand_grasp, key, cfg: AffordanceConf
     return scene, normal, net_vol
 
 
+# the ablations that only zero one guidance weight (the full model's program otherwise); V1 also drops J_goal
+# with the goal predictor
+_WEIGHT_ONLY_ABLATIONS = {"V2": "goal", "V3": "normal", "V4": "collide"}
+
+
 def _ablated(weights: guidance.GuidanceWeights, ablation: str) -> guidance.GuidanceWeights:
-    if ablation in ("V1", "V2"):
-        weights = weights.replace(goal=0.0)
-    if ablation == "V3":
-        weights = weights.replace(normal=0.0)
-    if ablation == "V4":
-        weights = weights.replace(collide=0.0)
-    return weights
+    term = "goal" if ablation == "V1" else _WEIGHT_ONLY_ABLATIONS.get(ablation)
+    return weights if term is None else weights.replace(**{term: 0.0})
 
 
 def predict(
@@ -268,12 +272,8 @@ def compiled_config(config: AffordanceConfig) -> AffordanceConfig:
     """The static argument ``_predict`` is compiled for: ``config`` without what acts only through the (traced)
     weights, i.e. the ablations V2-V4 as "full" (``_ablated`` zeroed their weight) and the weight-scale factors
     at their defaults. Configs that differ only there share one compiled program and every number."""
-    ablation = "full" if config.ablation in ("V2", "V3", "V4") else config.ablation
+    ablation = "full" if config.ablation in _WEIGHT_ONLY_ABLATIONS else config.ablation
     return dataclasses.replace(config, ablation=ablation, **_DEFAULT_WEIGHT_SCALES)
-
-
-_DEFAULT_WEIGHT_SCALES = {f.name: f.default for f in dataclasses.fields(AffordanceConfig)
-                          if f.name in WEIGHT_SCALE_FIELDS}
 
 
 def require_finite(x, name: str) -> None:
